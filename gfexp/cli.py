@@ -1,0 +1,63 @@
+"""The `gfexp` command line: `gfexp run|table|train|eval|viz|plugins|data|bench ...`.
+
+Each command lives in its own module, imported only when that command runs, exposing
+`add_arguments(parser)` and `main(args) -> int`. Exit status: 0 success, 2 bad input (one line
+naming file, key and allowed values, then details), 1 failure inside a run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from gfexp.errors import RunFailure, UserError
+
+COMMANDS = {
+    "data": ("gfexp.data.commands", "generate datasets, show samples, compute anchors"),
+    "train": ("gfexp.train", "train one config"),
+    "eval": ("gfexp.eval.commands", "evaluate a run or checkpoint"),
+    "run": ("gfexp.commands", "run a sweep"),
+    "table": ("gfexp.report.commands", "render a sweep's table from the store"),
+    "plugins": ("gfexp.plugins", "list registered components and where they came from"),
+    "viz": ("gfexp.viz.commands", "write a rerun recording of a sample"),
+    "bench": ("gfexp.bench", "measure one thing; --json for the bench convention"),
+}
+
+
+def _usage() -> str:
+    width = max(map(len, COMMANDS))
+    rows = "\n".join(f"  {name:<{width}}  {help_}" for name, (_, help_) in COMMANDS.items())
+    return f"usage: gfexp COMMAND [ARGS]\n\ncommands:\n{rows}\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage(), end="")
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"gfexp: error: unknown command {name!r}; allowed: {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    parser = argparse.ArgumentParser(prog=f"gfexp {name}", description=COMMANDS[name][1])
+    module.add_arguments(parser)
+    args = parser.parse_args(rest)
+    try:
+        return int(module.main(args) or 0)
+    except UserError as exc:
+        print(f"gfexp {name}: error: {exc}", file=sys.stderr)
+        if exc.details:
+            print(exc.details, file=sys.stderr)
+        return exc.exit_code
+    except RunFailure as exc:
+        print(f"gfexp {name}: run failed: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"gfexp {name}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,21 @@
+"""The `data:` block of an experiment config."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from gfexp.configbase import Strict
+
+
+class DataConfig(Strict):
+    source: str = "synthetic"  # DATASET registry name
+    preset: Literal["tiny", "paper"] = "tiny"
+    root: str = "results/data"  # generated datasets live here, one content-addressed folder each
+    seed: int = 0  # world seed (independent of the training seed)
+    train_scenes: int = Field(64, ge=1)
+    val_scenes: int = Field(16, ge=1)
+    test_scenes: int = Field(32, ge=1)
+    scenario_mix: dict[str, float] = {}  # scenario kind -> weight; empty = every kind equally
+    num_workers: int = Field(0, ge=0)  # loader processes; does not change results

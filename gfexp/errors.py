@@ -1,0 +1,59 @@
+"""Error types shared by every command.
+
+`UserError` is bad input (exit status 2): its message names the file, the dotted key, the bad value
+and what is allowed. `RunFailure` is a failure inside a run (exit status 1).
+"""
+
+from __future__ import annotations
+
+from difflib import get_close_matches
+from typing import Any, Iterable
+
+
+class UserError(Exception):
+    """Bad input: a config value, a file, a name. The CLI prints it on one line and exits 2."""
+
+    exit_code = 2
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        file: str | None = None,
+        key: str | None = None,
+        value: Any = None,
+        allowed: Iterable[Any] | None = None,
+        details: str | None = None,
+    ):
+        self.file, self.key, self.value = file, key, value
+        self.allowed = list(allowed) if allowed is not None else None
+        parts = []
+        if file:
+            parts.append(str(file))
+        if key:
+            parts.append(f"key '{key}'")
+        head = ": ".join(parts)
+        text = f"{head}: {message}" if head else message
+        if value is not None:
+            text += f" (got {value!r})"
+        if self.allowed is not None:
+            text += f"; allowed: {', '.join(map(str, self.allowed))}"
+            close = get_close_matches(str(value), [str(a) for a in self.allowed], n=1)
+            if close and value is not None:
+                text += f"; did you mean '{close[0]}'?"
+        self.details = details
+        super().__init__(text)
+
+
+class RunFailure(Exception):
+    """A failure inside a run (training diverged, a plugin raised). Exit status 1."""
+
+    exit_code = 1
+
+
+def check_choice(value: Any, allowed: Iterable[Any], *, key: str, file: str | None = None) -> Any:
+    """Return `value` if it is one of `allowed`, else raise a UserError naming key and choices."""
+    allowed = list(allowed)
+    if value not in allowed:
+        raise UserError("unknown value", file=file, key=key, value=value, allowed=allowed)
+    return value

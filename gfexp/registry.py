@@ -1,0 +1,113 @@
+"""One registry per kind of swappable component, filled by decorator registration.
+
+    from gfexp.registry import FUSION
+
+    @FUSION.register("gaussian")
+    class GaussianFusion(FusionBackend): ...
+
+    FUSION.get("gaussian")  # -> the class; unknown names raise a UserError listing valid names
+
+Built-in entries live in modules listed in `Registry.builtin_modules`, imported lazily on the first
+lookup (so `import gfexp` stays cheap and registration never depends on who imported what first).
+Plugins come from the entry-point group `gfexp.<kind>` and from an `imports:` list in a sweep YAML.
+"""
+
+from __future__ import annotations
+
+import importlib
+import traceback
+from importlib.metadata import entry_points
+from typing import Callable, Generic, Iterable, TypeVar
+
+from gfexp.errors import UserError
+
+T = TypeVar("T")
+
+
+class Registry(Generic[T]):
+    def __init__(self, kind: str, builtin_modules: Iterable[str] = ()):
+        self.kind = kind
+        self.builtin_modules = tuple(builtin_modules)
+        self._entries: dict[str, T] = {}
+        self._origins: dict[str, str] = {}
+        self._failed: dict[str, str] = {}  # plugin name -> one-line import error
+        self._loaded = False
+
+    # ---- registration ------------------------------------------------------------------------
+
+    def register(self, name: str) -> Callable[[T], T]:
+        def deco(obj: T) -> T:
+            if name in self._entries and self._entries[name] is not obj:
+                raise ValueError(f"{self.kind} '{name}' is registered twice "
+                                 f"({self._origins[name]} and {obj.__module__})")
+            self._entries[name] = obj
+            self._origins.setdefault(name, getattr(obj, "__module__", "?"))
+            return obj
+
+        return deco
+
+    # ---- lookup ------------------------------------------------------------------------------
+
+    def _load(self) -> None:
+        if self._loaded:
+            return
+        self._loaded = True
+        for module in self.builtin_modules:
+            importlib.import_module(module)
+        for ep in entry_points(group=f"gfexp.{self.kind}"):
+            try:
+                obj = ep.load()
+            except Exception as exc:  # a broken plugin must not hide the others
+                self._failed[ep.name] = f"{ep.value}: {type(exc).__name__}: {exc}"
+                continue
+            if ep.name not in self._entries:
+                self._entries[ep.name] = obj
+                self._origins[ep.name] = f"entry point {ep.value} ({ep.dist.name if ep.dist else '?'})"
+
+    def names(self) -> list[str]:
+        self._load()
+        return sorted(self._entries)
+
+    def origins(self) -> dict[str, str]:
+        self._load()
+        return dict(sorted(self._origins.items()))
+
+    def failed(self) -> dict[str, str]:
+        self._load()
+        return dict(self._failed)
+
+    def get(self, name: str, *, key: str | None = None, file: str | None = None) -> T:
+        self._load()
+        if name not in self._entries:
+            details = "".join(f"\n  plugin '{n}' failed to import: {e}" for n, e in self._failed.items())
+            raise UserError(f"unknown {self.kind}", file=file, key=key or self.kind, value=name,
+                            allowed=self.names(), details=details or None)
+        return self._entries[name]
+
+    def __contains__(self, name: str) -> bool:
+        self._load()
+        return name in self._entries
+
+
+def import_plugins(modules: Iterable[str], *, file: str | None = None) -> None:
+    """Import the modules named in a sweep's `imports:` list; errors name the module."""
+    for i, module in enumerate(modules):
+        try:
+            importlib.import_module(module)
+        except Exception as exc:
+            raise UserError(f"cannot import plugin module: {type(exc).__name__}: {exc}", file=file,
+                            key=f"imports[{i}]", value=module,
+                            details=traceback.format_exc()) from exc
+
+
+# The registries. Built-in module lists name where each kind's entries are defined.
+FUSION: Registry = Registry("fusion", ["gfexp.models.fusion"])
+HEAD: Registry = Registry("head", ["gfexp.models.heads"])
+BACKBONE: Registry = Registry("backbone", ["gfexp.models.backbones"])
+DATASET: Registry = Registry("dataset", ["gfexp.data"])
+POSTPROC: Registry = Registry("postproc", ["gfexp.postproc"])
+METRIC: Registry = Registry("metric", ["gfexp.eval"])
+ENGINE: Registry = Registry("engine", ["gfexp.engine"])
+SCENARIO: Registry = Registry("scenario", ["gfexp.world.scenarios"])
+
+REGISTRIES = {r.kind: r for r in (FUSION, HEAD, BACKBONE, DATASET, POSTPROC, METRIC, ENGINE, SCENARIO)}
