@@ -18,4 +18,6 @@ class DataConfig(Strict):
     val_scenes: int = Field(16, ge=1)
     test_scenes: int = Field(32, ge=1)
     scenario_mix: dict[str, float] = {}  # scenario kind -> weight; empty = every kind equally
+    world: dict = {}  # gfexp.world.scenarios.WorldConfig fields (lanes, densities, ...)
+    sensors: dict = {}  # gfexp.world.sample.SensorConfig fields (LiDAR beams, noise, camera rig)
     num_workers: int = Field(0, ge=0)  # loader processes; does not change results

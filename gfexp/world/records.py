@@ -14,7 +14,6 @@ geometry as WKB bytes, scalars and connectivity as JSON.
 
 from __future__ import annotations
 
-import io
 import json
 from dataclasses import asdict, dataclass, field
 from enum import IntEnum
@@ -25,6 +24,7 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from gfexp.data.contract import NUM_FUTURE_POSES, NUM_HISTORY_FRAMES, POSE_INTERVAL_S, SIM_DT_S
+from gfexp.io import write_npz
 
 STEPS_PER_POSE = round(POSE_INTERVAL_S / SIM_DT_S)  # 5
 HISTORY_STEPS = (NUM_HISTORY_FRAMES - 1) * STEPS_PER_POSE  # 15 steps = 1.5 s before t = 0
@@ -142,13 +142,9 @@ class SceneRecord:
 
     def save(self, path: str | Path) -> None:
         """Write the record to `path` (an .npz file), atomically."""
-        path = Path(path)
         arrays, header = _to_arrays(self)
-        buf = io.BytesIO()
-        np.savez_compressed(buf, __header__=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_bytes(buf.getvalue())
-        tmp.replace(path)
+        header_bytes = np.frombuffer(json.dumps(header, sort_keys=True).encode(), np.uint8)
+        write_npz(path, {"__header__": header_bytes, **arrays})
 
     @classmethod
     def load(cls, path: str | Path) -> "SceneRecord":

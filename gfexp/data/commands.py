@@ -1,0 +1,122 @@
+"""`gfexp data generate|show|anchors|demo`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gfexp.errors import UserError
+
+DEFAULT_ROOT = "results/data"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", required=True)
+    gen = sub.add_parser("generate", help="write a content-addressed dataset (reused if it exists)")
+    gen.add_argument("--preset", default="tiny", help="tiny | paper")
+    gen.add_argument("--scenes", type=int, default=16, help="number of seeded episodes")
+    gen.add_argument("--split", default="train", help="train | val | test")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--samples-per-scene", type=int, default=2)
+    gen.add_argument("--mix", default="", help="scenario mix, e.g. merge=2,overtake=1 (default: all equally)")
+    gen.add_argument("--out", default=DEFAULT_ROOT, help="root folder of datasets")
+    gen.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+
+    show = sub.add_parser("show", help="draw a sample: three cameras, LiDAR BEV, semantic BEV + trajectory")
+    show.add_argument("token")
+    show.add_argument("-o", "--output", default="sample.png")
+    show.add_argument("--data", default=DEFAULT_ROOT, help="a dataset folder, or a root holding several")
+
+    anc = sub.add_parser("anchors", help="K-means trajectory vocabulary of a train split")
+    anc.add_argument("dataset", nargs="?", help="train dataset folder (default: generate --preset/--scenes)")
+    anc.add_argument("-k", type=int, default=20)
+    anc.add_argument("--preset", default="tiny")
+    anc.add_argument("--scenes", type=int, default=16)
+    anc.add_argument("--seed", type=int, default=0)
+    anc.add_argument("--out", default=DEFAULT_ROOT)
+
+    demo = sub.add_parser("demo", help="generate a tiny dataset, compute anchors, draw its first sample")
+    demo.add_argument("--scenes", type=int, default=16)
+    demo.add_argument("--out", default=DEFAULT_ROOT)
+    demo.add_argument("-o", "--output", default="results/demo_sample.png")
+
+
+def parse_mix(text: str) -> dict[str, float]:
+    mix = {}
+    for item in filter(None, text.split(",")):
+        name, _, weight = item.partition("=")
+        try:
+            mix[name.strip()] = float(weight) if weight else 1.0
+        except ValueError:
+            raise UserError("scenario weight must be a number", key=f"scenario_mix.{name}", value=weight) from None
+    return mix
+
+
+def _generate(args) -> Path:
+    from gfexp.data.synthetic import GeneratorConfig, generate
+    from gfexp.world.scenarios import sample_kinds  # noqa: F401  (fail early if the world is missing)
+
+    cfg = _validated(GeneratorConfig, preset=args.preset, split=args.split, scenes=args.scenes, seed=args.seed,
+                     samples_per_scene=args.samples_per_scene, scenario_mix=parse_mix(args.mix))
+    return generate(cfg, args.out, jobs=args.jobs)
+
+
+def _validated(model, **values):
+    from pydantic import ValidationError
+
+    try:
+        return model(**values)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(map(str, err["loc"]))
+        allowed = err.get("ctx", {}).get("expected")
+        raise UserError(err["msg"], key=key, value=err.get("input"),
+                        details=f"allowed: {allowed}" if allowed else None) from None
+
+
+def find_token(token: str, data: str | Path):
+    """The SampleDataset holding `token`: `data` is a dataset folder or a root of several."""
+    from gfexp.data.dataset import MANIFEST, SampleDataset
+
+    data = Path(data)
+    folders = [data] if (data / MANIFEST).exists() else sorted(p.parent for p in data.glob(f"*/{MANIFEST}"))
+    for folder in folders:
+        if (folder / "samples" / f"{token}.npz").exists():
+            return SampleDataset(folder)
+    raise UserError(f"token not found in {len(folders)} dataset folder(s) under {data}", key="token", value=token)
+
+
+def _show(token: str, data, output: str) -> None:
+    from gfexp.world.show import draw_sample
+
+    ds = find_token(token, data)
+    feats, targs = ds[ds.index_of(token)]
+    Path(output).parent.mkdir(parents=True, exist_ok=True)
+    draw_sample(feats, targs, output, record=ds.record(token))
+    print(f"wrote {output}")
+
+
+def main(args: argparse.Namespace) -> int:
+    from gfexp.data.anchors import compute_anchors
+
+    if args.action == "generate":
+        print(_generate(args))
+    elif args.action == "show":
+        _show(args.token, args.data, args.output)
+    elif args.action == "anchors":
+        folder = args.dataset
+        if folder is None:
+            args.split, args.samples_per_scene, args.mix, args.jobs = "train", 2, "", None
+            folder = _generate(args)
+        anchors = compute_anchors(folder, args.k, seed=args.seed)
+        print(f"{Path(folder) / 'anchors.npy'}: {anchors.shape[0]} anchors x {anchors.shape[1]} poses, "
+              f"final x from {anchors[:, -1, 0].min():.1f} to {anchors[:, -1, 0].max():.1f} m")
+    elif args.action == "demo":
+        args.preset, args.split, args.seed, args.samples_per_scene, args.mix, args.jobs = "tiny", "train", 0, 2, "", None
+        folder = _generate(args)
+        print(folder)
+        compute_anchors(folder, 20)
+        from gfexp.data.dataset import SampleDataset
+
+        _show(SampleDataset(folder).tokens[0], folder, args.output)
+    return 0

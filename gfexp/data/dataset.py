@@ -1,0 +1,108 @@
+"""Reading a generated dataset: a torch `Dataset` of (Features, Targets) plus scene records.
+
+On-disk layout of one dataset folder (written by `gfexp.data.synthetic`):
+
+    <root>/<preset>-<split>-<hash>/
+        manifest.json         generator config, token list, `complete` flag
+        samples/<token>.npz   the tensors of one sample (compact dtypes, see `encode_sample`)
+        records/<token>.npz   its SceneRecord (map, agents over time, lights, expert log, route)
+        anchors.npy           K-means trajectory vocabulary [K, 8, 2] (train splits, `gfexp data anchors`)
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from gfexp.data.contract import LIDAR_HIST_MAX, Features, Preset, Targets
+from gfexp.errors import UserError
+from gfexp.world.records import SceneRecord
+
+MANIFEST = "manifest.json"
+
+
+def encode_sample(feats: Features, targs: Targets) -> dict[str, np.ndarray]:
+    """Arrays to store for one sample. Camera as uint8 and LiDAR as point counts keep files small;
+    decoding gives the contract's float tensors back (camera to within 1/255, LiDAR exactly)."""
+    return {
+        "camera": np.round(feats.camera.numpy() * 255).astype(np.uint8),
+        "lidar2img": feats.lidar2img.numpy().astype(np.float32),
+        "lidar_counts": np.round(feats.lidar_bev.numpy() * LIDAR_HIST_MAX).astype(np.uint8),
+        "status": feats.status.numpy().astype(np.float32),
+        "trajectory": targs.trajectory.numpy().astype(np.float32),
+        "bev_semantic": targs.bev_semantic.numpy().astype(np.uint8),
+        "agents": targs.agents.numpy().astype(np.float32),
+        "agents_mask": targs.agents_mask.numpy().astype(bool),
+    }
+
+
+def decode_sample(z, token: str) -> tuple[Features, Targets]:
+    feats = Features(
+        camera=torch.from_numpy(z["camera"].astype(np.float32) / 255.0),
+        lidar2img=torch.from_numpy(z["lidar2img"]),
+        lidar_bev=torch.from_numpy(z["lidar_counts"].astype(np.float32) / LIDAR_HIST_MAX),
+        status=torch.from_numpy(z["status"]),
+        token=token,
+    )
+    targs = Targets(
+        trajectory=torch.from_numpy(z["trajectory"]),
+        bev_semantic=torch.from_numpy(z["bev_semantic"].astype(np.int64)),
+        agents=torch.from_numpy(z["agents"]),
+        agents_mask=torch.from_numpy(z["agents_mask"]),
+        token=token,
+    )
+    return feats, targs
+
+
+def read_manifest(path: Path) -> dict:
+    file = Path(path) / MANIFEST
+    if not file.exists():
+        raise UserError("not a gfexp dataset folder (no manifest.json)", file=str(path))
+    return json.loads(file.read_text())
+
+
+class SampleDataset(Dataset):
+    """A generated split. `ds[i] -> (Features, Targets)`; `ds.record(token) -> SceneRecord`."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        manifest = read_manifest(self.path)
+        if not manifest.get("complete"):
+            raise UserError("dataset folder is incomplete; rerun `gfexp data generate` to finish it",
+                            file=str(self.path))
+        self.manifest = manifest
+        self.tokens: list[str] = list(manifest["tokens"])
+        self.preset = Preset.get(manifest["config"]["preset"])
+        self._index = {t: i for i, t in enumerate(self.tokens)}
+        self._records: dict[str, SceneRecord] = {}  # small cache; the scorer asks per token
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def __getitem__(self, i: int) -> tuple[Features, Targets]:
+        token = self.tokens[i]
+        with np.load(self.path / "samples" / f"{token}.npz") as z:
+            return decode_sample(z, token)
+
+    def index_of(self, token: str) -> int:
+        if token not in self._index:
+            raise UserError("token not in this dataset", file=str(self.path), key="token", value=token)
+        return self._index[token]
+
+    def record(self, token: str) -> SceneRecord:
+        if token not in self._records:
+            self.index_of(token)
+            if len(self._records) >= 256:
+                self._records.pop(next(iter(self._records)))
+            self._records[token] = SceneRecord.load(self.path / "records" / f"{token}.npz")
+        return self._records[token]
+
+    def anchors(self) -> np.ndarray:
+        """The K-means anchor vocabulary stored with this (train) split."""
+        from gfexp.data.anchors import load_anchors
+
+        return load_anchors(self.path)
