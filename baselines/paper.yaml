@@ -1,0 +1,43 @@
+# Numbers reported by the GaussianFusion paper (Liu et al., NeurIPS 2025), transcribed from its
+# LaTeX source (shared/paper/gaussianfusion.tex). Metrics in percent as printed; params in millions;
+# FLOPs as printed in "GFLOPs" (most likely multiply-accumulates, see gfexp bench flops); latency
+# in ms on an RTX 3090. Sweeps refer to rows here by `table.paper: <table>`; gfexp prints them
+# beside our measurements, never mixed into them.
+
+table4_ablation:   # EPDMS on navtest; rows = which of the paper's components are switched on
+  transfuser:                 {explicit: false, implicit: false, cascade: false, agent: false, params_m: 55.7, dac: 94.1, ttc: 96.9, ep: 87.5, lk: 96.2, epdms: 81.8}
+  gaussian_explicit:          {explicit: true,  implicit: false, cascade: false, agent: false, params_m: 49.6, dac: 96.5, ttc: 97.1, ep: 87.8, lk: 97.0, epdms: 84.2}
+  gaussian_explicit_implicit: {explicit: true,  implicit: true,  cascade: false, agent: false, params_m: 51.6, dac: 96.6, ttc: 97.3, ep: 87.8, lk: 97.3, epdms: 84.5}
+  gaussian_explicit_cascade:  {explicit: true,  implicit: false, cascade: true,  agent: false, params_m: 53.7, dac: 97.0, ttc: 97.2, ep: 87.4, lk: 97.2, epdms: 84.4}
+  gaussian_full:              {explicit: true,  implicit: true,  cascade: true,  agent: false, params_m: 55.8, dac: 97.3, ttc: 97.4, ep: 87.5, lk: 97.4, epdms: 85.0}
+  gaussian_full_agent:        {explicit: true,  implicit: true,  cascade: true,  agent: true,  params_m: 59.5, dac: 96.2, ttc: 97.3, ep: 87.6, lk: 97.0, epdms: 83.8}
+
+table6_fusion:     # same backbones and heads, only the fusion changes
+  flatten:  {params_m: 55.7, gflops: 27.4, miou: 0.50, epdms: 81.8, latency_ms: 18}
+  bev:      {params_m: 51.9, gflops: 58.4, miou: 0.51, epdms: 83.8, latency_ms: 43}
+  gaussian: {params_m: 51.6, gflops: 35.7, miou: 0.55, epdms: 84.5, latency_ms: 32}
+
+appendix_c_gaussians:   # number of Gaussians
+  "256": {dac: 96.6, ttc: 97.3, ep: 87.6, lk: 97.1, epdms: 84.1}
+  "512": {dac: 97.3, ttc: 97.4, ep: 87.5, lk: 97.4, epdms: 85.0}
+  "768": {dac: 97.2, ttc: 97.5, ep: 87.4, lk: 97.5, epdms: 84.8}
+
+appendix_c_blocks:      # Gaussian encoder blocks
+  "3": {dac: 97.1, ttc: 97.5, ep: 87.4, lk: 97.5, epdms: 84.6}
+  "4": {dac: 97.3, ttc: 97.4, ep: 87.5, lk: 97.4, epdms: 85.0}
+  "5": {dac: 97.1, ttc: 97.5, ep: 87.7, lk: 97.2, epdms: 84.7}
+
+appendix_c_stages:      # cascade planning stages
+  "1": {dac: 96.6, ttc: 97.4, ep: 87.4, lk: 97.1, epdms: 84.3}
+  "2": {dac: 97.3, ttc: 97.4, ep: 87.5, lk: 97.4, epdms: 85.0}
+  "3": {dac: 97.0, ttc: 97.4, ep: 87.8, lk: 97.3, epdms: 84.7}
+
+table1_pdms:       # navtest PDMS (NAVSIM v1.1), ResNet34 image backbone
+  transfuser:     {nc: 97.7, dac: 92.8, ttc: 93.0, ep: 79.2, pdms: 84.0}
+  diffusiondrive: {nc: 98.2, dac: 96.2, ttc: 94.7, ep: 82.2, pdms: 88.1}
+  gaussianfusion: {nc: 98.3, dac: 97.2, ttc: 94.6, ep: 83.0, pdms: 88.8}
+
+table2_epdms:      # navtest EPDMS; rows marked * in the paper come from Hydra-MDP++ (older LK)
+  transfuser:     {nc: 97.7, dac: 92.8, ep: 79.2, ttc: 92.8, ddc: 98.3, lk: 67.6, ec: 95.3, epdms: 77.8}
+  diffusiondrive: {nc: 98.2, dac: 96.2, ep: 87.6, ttc: 97.3, ddc: 98.6, lk: 97.0, ec: 98.4, epdms: 84.0}
+  gaussianfusion: {nc: 98.3, dac: 97.3, ep: 87.5, ttc: 97.4, ddc: 99.0, lk: 97.4, ec: 98.3, epdms: 85.0}
