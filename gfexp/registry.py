@@ -53,7 +53,14 @@ class Registry(Generic[T]):
             return
         self._loaded = True
         for module in self.builtin_modules:
-            importlib.import_module(module)
+            try:
+                importlib.import_module(module)
+            except ModuleNotFoundError as exc:
+                # A built-in family not written yet (or an optional extra missing) must not make
+                # the whole kind unusable; it is listed with its error like a broken plugin.
+                if exc.name is None or not module.startswith(exc.name):
+                    raise
+                self._failed[f"<builtin {module}>"] = f"{type(exc).__name__}: {exc}"
         for ep in entry_points(group=f"gfexp.{self.kind}"):
             try:
                 obj = ep.load()
@@ -109,5 +116,8 @@ POSTPROC: Registry = Registry("postproc", ["gfexp.postproc"])
 METRIC: Registry = Registry("metric", ["gfexp.eval"])
 ENGINE: Registry = Registry("engine", ["gfexp.engine"])
 SCENARIO: Registry = Registry("scenario", ["gfexp.world.scenarios"])
+# A run's work: `fn(cfg: ExperimentConfig, run_dir: Path) -> dict[str, float]` (see gfexp.runner).
+JOB: Registry = Registry("job", ["gfexp.runner"])
 
-REGISTRIES = {r.kind: r for r in (FUSION, HEAD, BACKBONE, DATASET, POSTPROC, METRIC, ENGINE, SCENARIO)}
+REGISTRIES = {r.kind: r for r in (FUSION, HEAD, BACKBONE, DATASET, POSTPROC, METRIC, ENGINE, SCENARIO,
+                                  JOB)}

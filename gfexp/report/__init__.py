@@ -1,0 +1,1 @@
+"""Reports computed from the store alone: comparison tables (markdown, booktabs LaTeX, CSV)."""

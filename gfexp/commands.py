@@ -1,0 +1,89 @@
+"""`gfexp run SWEEP.yaml`: expand, validate every run, freeze the list, run what is not done.
+
+    gfexp run sweeps/smoke.yaml --dry-run      # every run with its id, state and overrides
+    gfexp run sweeps/smoke.yaml --jobs 2       # skips done runs, retries failed ones
+    gfexp run sweeps/table4.yaml --engine ray
+
+Exit status: 0 when every run is done, 1 when a run failed, 2 on bad input (nothing started).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from gfexp.errors import UserError
+from gfexp.registry import ENGINE
+from gfexp.store import Store
+from gfexp.sweep import CODE_VERSION, Sweep, load_sweep
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sweep", help="sweep YAML file")
+    parser.add_argument("--dry-run", action="store_true", help="list the runs; start nothing")
+    parser.add_argument("--jobs", type=int, help="runs at once (default: the sweep's engine.jobs)")
+    parser.add_argument("--engine", help="ENGINE registry name (default: the sweep's, else local)")
+    parser.add_argument("--store", help="store root (default: the sweep's store, results/runs)")
+    parser.add_argument("--timeout-s", type=float, help="per-run time limit in seconds")
+    parser.add_argument("--no-table", action="store_true", help="do not render the table at the end")
+
+
+def build_engine(sweep: Sweep, args: argparse.Namespace):
+    spec = sweep.spec.engine
+    name = args.engine or spec.name
+    jobs = args.jobs if args.jobs is not None else spec.jobs
+    if jobs < 1:
+        raise UserError("must be at least 1", key="--jobs", value=jobs)
+    engine_cls = ENGINE.get(name, key="--engine" if args.engine else "engine.name", file=sweep.file)
+    timeout = args.timeout_s if args.timeout_s is not None else spec.timeout_s
+    return engine_cls(jobs=jobs, timeout_s=timeout, resources=sweep.spec.resources,
+                      address=spec.address)
+
+
+def freeze(sweep: Sweep, store: Store) -> None:
+    """Create every run's directory (config + pending status) and the sweep's frozen run list."""
+    for run in sweep.runs:
+        store.prepare(run.id, run.config)
+    store.freeze(sweep.name, {
+        "sweep": sweep.name, "file": sweep.file, "code_version": CODE_VERSION,
+        "axes": sweep.axes,
+        "runs": [{"id": r.id, "axes": r.axes, "overrides": r.overrides} for r in sweep.runs],
+    })
+
+
+def print_plan(sweep: Sweep, store: Store) -> None:
+    states = {r.id: store.state(r.id) if store.run_dir(r.id).is_dir() else "new" for r in sweep.runs}
+    print(f"sweep {sweep.name}: {len(sweep.runs)} runs, store {store.root}")
+    for run in sweep.runs:
+        over = " ".join(f"{k}={v}" for k, v in run.overrides.items())
+        print(f"  {run.id}  {states[run.id]:<8} {over}")
+    counts = {s: list(states.values()).count(s) for s in dict.fromkeys(states.values())}
+    print("  " + ", ".join(f"{n} {s}" for s, n in counts.items()))
+
+
+def _sigterm_as_interrupt(signum, frame):  # a polite kill stops as cleanly as Ctrl-C
+    raise KeyboardInterrupt
+
+
+def main(args: argparse.Namespace) -> int:
+    sweep = load_sweep(args.sweep)  # every run validated here: nothing has started yet
+    store = Store(args.store or sweep.spec.store)
+    engine = build_engine(sweep, args)
+    if args.dry_run:
+        print_plan(sweep, store)
+        return 0
+    freeze(sweep, store)
+    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    results = engine.execute(sweep.runs, store)
+    store.rebuild_index()
+    failed = [r for r in results if r.state == "failed"]
+    for r in failed:
+        print(f"failed {r.run_id}: {r.error}", file=sys.stderr)
+    done = sum(r.state in ("done", "skipped") for r in results)
+    print(f"sweep {sweep.name}: {done}/{len(results)} done, {len(failed)} failed; store {store.root}")
+    if sweep.spec.table is not None and not args.no_table:
+        from gfexp.report.table import render_sweep
+
+        print(render_sweep(sweep, store, "md"))
+    return 1 if failed else 0

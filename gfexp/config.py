@@ -1,0 +1,239 @@
+"""The typed experiment config: one YAML file (or dict) -> `ExperimentConfig`, with clear errors.
+
+    cfg = load_experiment("exp.yaml")          # or load_experiment({...}, file="sweep.yaml")
+    cfg.model.fusion.name                      # 'gaussian'
+
+Every error is a `UserError` naming the file, the dotted key (`model.fusion.name`), the bad value
+and the allowed values or type; an unknown key gets a did-you-mean suggestion. Components
+(`model.fusion: {name, params}`) are looked up by registry name (never a raw import path) and their
+own `params` block is checked by the component's `from_config` when it has one, so a sweep fails
+before launch, not an hour into training.
+"""
+
+from __future__ import annotations
+
+import typing
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, Field, ValidationError
+
+from gfexp.configbase import Component, Strict
+from gfexp.data.config import DataConfig
+from gfexp.errors import UserError
+from gfexp.eval.config import EvalConfig
+from gfexp.models.config import PlannerConfig
+from gfexp.registry import BACKBONE, DATASET, FUSION, HEAD, JOB, POSTPROC, Registry, import_plugins
+
+
+class TrainConfig(Strict):
+    """PROVISIONAL `train:` block, until `gfexp.train.TrainConfig` (teammate) lands; same fields."""
+
+    epochs: int = Field(1, ge=1)
+    batch_size: int = Field(4, ge=1)
+    lr: float = Field(1e-4, gt=0)
+    weight_decay: float = Field(0.0, ge=0)
+    warmup_epochs: int = Field(0, ge=0)
+    grad_clip: float | None = None
+    seed: int = 0
+    num_workers: int = Field(0, ge=0)  # loader processes; does not change results
+    max_steps_per_epoch: int | None = None
+
+
+class ExperimentConfig(Strict):
+    """One run's full configuration. The tree mirrors the object tree (data, model, train, eval)."""
+
+    name: str = "experiment"
+    seed: int = 0
+    imports: list[str] = []  # plugin modules imported before any registry lookup
+    job: str = "train_eval"  # JOB registry name: what the run does (gfexp.runner)
+    data: DataConfig = DataConfig()
+    model: PlannerConfig = PlannerConfig()
+    train: TrainConfig = TrainConfig()
+    eval: EvalConfig = EvalConfig()
+
+
+# Where each component block is looked up. `eval.postproc` and `data.source` are plain names.
+COMPONENT_KEYS: dict[str, Registry] = {
+    "model.image_backbone": BACKBONE,
+    "model.lidar_backbone": BACKBONE,
+    "model.fusion": FUSION,
+    "model.head": HEAD,
+}
+
+
+# ---- loading ----------------------------------------------------------------------------------
+
+
+def read_yaml(path: str | Path) -> Any:
+    """`yaml.safe_load` of a file; a missing file or a syntax error is a UserError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError("file not found", file=str(path))
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise UserError(f"invalid YAML{where}: {getattr(exc, 'problem', exc)}", file=str(path)) from exc
+
+
+def load_experiment(src: str | Path | dict, *, file: str | None = None,
+                    check_components: bool = True) -> ExperimentConfig:
+    """Load and validate one experiment config.
+
+    Args:
+        src: a YAML file path or an already-parsed mapping.
+        file: the file named in errors when `src` is a mapping (e.g. the sweep it came from).
+        check_components: look component names up in their registries and let each component
+            check its `params` (off only where no run will start, e.g. rendering a table).
+
+    Returns:
+        The frozen, fully-defaulted `ExperimentConfig`.
+
+    Raises:
+        UserError: naming file, dotted key, bad value and allowed values or type.
+    """
+    if not isinstance(src, dict):
+        file = file or str(src)
+        src = read_yaml(src) or {}
+    if not isinstance(src, dict):
+        raise UserError("an experiment config must be a mapping", file=file, value=type(src).__name__)
+    imports = src.get("imports", [])
+    if not isinstance(imports, list) or not all(isinstance(m, str) for m in imports):
+        raise UserError("must be a list of module names", file=file, key="imports", value=imports)
+    import_plugins(imports, file=file)
+    try:
+        cfg = ExperimentConfig.model_validate(src)
+    except ValidationError as exc:
+        raise user_error_from(exc, ExperimentConfig, file=file) from None
+    if check_components:
+        check_registry_names(cfg, file=file)
+    return cfg
+
+
+def resolved_dict(cfg: ExperimentConfig) -> dict:
+    """The canonical, fully-defaulted plain form of a config (what is hashed and written)."""
+    return cfg.model_dump(mode="json")
+
+
+def dump_yaml(cfg: ExperimentConfig) -> str:
+    return yaml.safe_dump(resolved_dict(cfg), sort_keys=False)
+
+
+# ---- registry checks ---------------------------------------------------------------------------
+
+
+def check_registry_names(cfg: ExperimentConfig, *, file: str | None = None) -> None:
+    """Check every name against its registry and every component's params with `from_config`."""
+    job = JOB.get(cfg.job, key="job", file=file)
+    if not getattr(job, "uses_components", True):
+        return  # a job that builds no model (a test or a baseline) needs no model components
+    DATASET.get(cfg.data.source, key="data.source", file=file)
+    if cfg.eval.postproc is not None:
+        POSTPROC.get(cfg.eval.postproc, key="eval.postproc", file=file)
+    for key, registry in COMPONENT_KEYS.items():
+        block: Component = _get_dotted(cfg, key)
+        entry = registry.get(block.name, key=f"{key}.name", file=file)
+        check_params(entry, block.params, key=f"{key}.params", file=file)
+
+
+def check_params(entry: Any, params: dict, *, key: str, file: str | None) -> None:
+    """Let the component validate its own params (without building weights, if it can)."""
+    from_config = getattr(entry, "from_config", None)
+    if from_config is None:
+        return  # the component declares no params check; the name alone was validated
+    try:
+        from_config(params)
+    except UserError as exc:
+        if exc.key is None or exc.file is None:
+            raise UserError(str(exc), file=file, key=key if exc.key is None else f"{key}.{exc.key}",
+                            details=exc.details) from exc
+        raise
+    except ValidationError as exc:
+        raise user_error_from(exc, None, file=file, prefix=key.split(".")) from None
+
+
+def _get_dotted(obj: Any, key: str) -> Any:
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+# ---- pydantic errors -> UserError ---------------------------------------------------------------
+
+
+def user_error_from(exc: ValidationError, model: type[BaseModel] | None, *, file: str | None,
+                    prefix: list[str] | None = None) -> UserError:
+    """Turn pydantic's first error into a UserError with dotted key, value and allowed values."""
+    # An unknown key usually explains the other errors (a misspelt key leaves its field missing).
+    errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
+    first = errors[0]
+    loc = [str(p) for p in first["loc"]]
+    key = ".".join((prefix or []) + loc)
+    rest = "".join(f"\n  also: {'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors[1:])
+    details = rest.lstrip("\n") or None
+    if first["type"] == "extra_forbidden":
+        allowed = _fields_at(model, loc[:-1]) if model else None
+        return UserError("unknown key", file=file, key=key, value=loc[-1], allowed=allowed,
+                         details=details)
+    allowed = _allowed_at(model, loc) if model else None
+    return UserError(first["msg"], file=file, key=key, value=first.get("input"), allowed=allowed,
+                     details=details)
+
+
+def _model_at(model: type[BaseModel], loc: list[str]) -> type[BaseModel] | None:
+    """The pydantic model class reached by following field names in `loc`, or None."""
+    for part in loc:
+        field = model.model_fields.get(part)
+        if field is None:
+            return None
+        sub = _model_in(field.annotation)
+        if sub is None:
+            return None
+        model = sub
+    return model
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        sub = _model_in(arg)
+        if sub is not None:
+            return sub
+    return None
+
+
+def _fields_at(model: type[BaseModel], loc: list[str]) -> list[str] | None:
+    sub = _model_at(model, loc)
+    return list(sub.model_fields) if sub is not None else None
+
+
+def _allowed_at(model: type[BaseModel], loc: list[str]) -> list[str] | None:
+    """Allowed values of a Literal field, else the field's type written out, else None."""
+    parent = _model_at(model, loc[:-1]) if loc else None
+    field = parent.model_fields.get(loc[-1]) if parent is not None else None
+    if field is None:
+        return None
+    ann = field.annotation
+    literals = _literals(ann)
+    if literals:
+        return literals
+    return [_type_name(ann)]
+
+
+def _literals(annotation: Any) -> list[Any]:
+    if typing.get_origin(annotation) is Literal:
+        return list(typing.get_args(annotation))
+    out: list[Any] = []
+    for arg in typing.get_args(annotation):
+        out += _literals(arg)
+    return out
+
+
+def _type_name(annotation: Any) -> str:
+    if isinstance(annotation, type):
+        return annotation.__name__
+    return str(annotation).replace("typing.", "")

@@ -1,0 +1,37 @@
+"""`gfexp table SWEEP.yaml --format md|latex|csv`: the sweep's table, from the store alone.
+
+    gfexp table sweeps/smoke.yaml                       # markdown on stdout
+    gfexp table sweeps/table4.yaml --format latex --out results/table4.tex
+
+Nothing runs: the sweep is expanded only to find its run ids (component names are not checked, so
+a store copied from a cluster renders without the cluster's plugins installed).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gfexp.report.table import FORMATS, render_sweep
+from gfexp.store import Store, write_atomic
+from gfexp.sweep import load_sweep
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sweep", help="sweep YAML file")
+    parser.add_argument("--format", default="md", choices=FORMATS, help="output format (default md)")
+    parser.add_argument("--store", help="store root (default: the sweep's store, results/runs)")
+    parser.add_argument("--out", help="write to this file instead of stdout")
+
+
+def main(args: argparse.Namespace) -> int:
+    sweep = load_sweep(args.sweep, check_components=False)
+    store = Store(args.store or sweep.spec.store)
+    text = render_sweep(sweep, store, args.format)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(Path(args.out), text)
+        print(f"wrote {args.out}")
+    else:
+        print(text, end="")
+    return 0
