@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy.linalg import solveh_banded
 
 from gfexp.data.contract import POSE_INTERVAL_S, SIM_DT_S
 from gfexp.errors import UserError
@@ -125,7 +126,7 @@ def reference_profiles(
     velocity = p @ _velocity_fit_matrix(m, dt, jerk_penalty).T
     # Curvature fit: d_h_k ~ dt v_k kappa_k with kappa = L @ (kappa_0, kappa_rate_0..) and a ridge
     # on (kappa_0, rates). In the kappa variables the same problem is tridiagonal (a rate is a
-    # difference of neighbours over dt), so it is solved exactly by one sweep instead of NAVSIM's
+    # difference of neighbours over dt), so it is solved exactly in O(M) instead of by NAVSIM's
     # batched [M, M] pinv.
     w = dt * velocity
     smooth = curvature_rate_penalty / dt**2
@@ -137,18 +138,12 @@ def reference_profiles(
 
 
 def _solve_tridiagonal(diag: np.ndarray, off: float, rhs: np.ndarray) -> np.ndarray:
-    """Solve [N, M] symmetric tridiagonal systems (constant off-diagonal) by the Thomas sweep."""
-    m = diag.shape[1]
-    c, d = np.empty_like(diag), np.empty_like(rhs)
-    c[:, 0], d[:, 0] = off / diag[:, 0], rhs[:, 0] / diag[:, 0]
-    for k in range(1, m):
-        pivot = diag[:, k] - off * c[:, k - 1]
-        c[:, k], d[:, k] = off / pivot, (rhs[:, k] - off * d[:, k - 1]) / pivot
-    x = np.empty_like(rhs)
-    x[:, -1] = d[:, -1]
-    for k in range(m - 2, -1, -1):
-        x[:, k] = d[:, k] - c[:, k] * x[:, k + 1]
-    return x
+    """Solve [N, M] SPD tridiagonal systems with a constant off-diagonal, as one banded system."""
+    n, m = diag.shape
+    bands = np.empty((2, n * m))  # upper form: bands[0, j] = A[j - 1, j]
+    bands[0], bands[1] = off, diag.ravel()
+    bands[0, ::m] = 0.0  # no coupling between consecutive trajectories
+    return solveh_banded(bands, rhs.ravel(), check_finite=False).reshape(n, m)
 
 
 # ---- tracker ------------------------------------------------------------------------------------
@@ -195,6 +190,8 @@ class LQRTracker:
             raise UserError("reference must be [N, S+1 >= 2, 3] with the N of initial",
                             key="reference", value=reference.shape)
         n, m = len(initial), reference.shape[1] - 1
+        if n == 0:
+            return np.empty((0, m + 1, EGO_STATE_DIM))
         velocity, curvature = reference_profiles(reference, self.dt, self.jerk_penalty,
                                                  self.curvature_rate_penalty)
         steps = np.arange(m)
@@ -283,7 +280,7 @@ def interpolate_plan(initial: np.ndarray, plan_ego: np.ndarray, pose_dt: float =
     per = round(pose_dt / dt)
     frac = np.arange(per) / per  # [per]
     seg = knots[:, :-1, None] + frac[None, None, :, None] * np.diff(knots, axis=1)[:, :, None]
-    out = np.concatenate([seg.reshape(len(knots), -1, 3), knots[:, -1:]], axis=1)
+    out = np.concatenate([seg.reshape(len(knots), per * plan_ego.shape[1], 3), knots[:, -1:]], axis=1)
     out[..., 2] = wrap_angle(out[..., 2])
     return out
 

@@ -131,6 +131,7 @@ def test_batched_equals_one_by_one():
     assert batched.shape == (6, 41, EGO_STATE_DIM)
     for i in range(6):
         np.testing.assert_allclose(batched[i], simulate_plan(init[i:i + 1], plan[i:i + 1])[0], atol=1e-12)
+    assert simulate_plan(np.zeros((0, EGO_STATE_DIM)), np.zeros((0, 8, 3))).shape == (0, 41, EGO_STATE_DIM)
 
 
 def test_interpolate_plan_hits_plan_poses_and_unwraps_heading():
@@ -205,6 +206,17 @@ def test_states_from_poses_on_an_arc():
     np.testing.assert_allclose(inner[:, Ego.YAW_RATE], speed / radius, rtol=1e-9)
     np.testing.assert_allclose(inner[2:-2, Ego.AY], speed**2 / radius, rtol=1e-2)
     np.testing.assert_allclose(inner[:, Ego.STEER], np.arctan(PACIFICA.wheel_base / radius), rtol=1e-3)
+
+
+def test_states_from_poses_recovers_simulated_speed_and_steering():
+    init, plan = _random_plans(5, seed=2)
+    sim = simulate_plan(init, plan)
+    rebuilt = states_from_poses(sim[..., :3])
+    # central differences of explicit-Euler poses sit half a step off: |error| <= |a| dt / 2 + eps
+    tol = 0.5 * DT * np.abs(sim[:, 1:-1, Ego.AX]).max() + 0.02
+    assert np.abs(rebuilt[:, 1:-1, Ego.VX] - sim[:, 1:-1, Ego.VX]).max() < tol
+    moving = sim[:, 1:-1, Ego.VX] > 2.0
+    assert np.abs(rebuilt[:, 1:-1, Ego.STEER] - sim[:, 1:-1, Ego.STEER])[moving].max() < 0.03
 
 
 def test_states_from_poses_at_rest_has_no_steering():
