@@ -186,3 +186,11 @@ def image_pos_embed(h: int, w: int, num_views: int, dim: int, *, device=None) ->
     grid = torch.stack(torch.meshgrid(cols, rows, indexing="xy"), -1)  # [h, V*w, 2] (col, row)
     grid = grid.view(h, num_views, w, 2).permute(1, 0, 2, 3).reshape(-1, 2)
     return sine_embed(grid, dim // 2)
+
+
+def feature_size(n: int, stride: int) -> int:
+    """Side of a backbone output for an input side n: every stride-2 step (padded 3x3 / 7x7 convs,
+    the padded max-pool) maps n to ceil(n / 2)."""
+    while stride > 1:
+        n, stride = -(-n // 2), stride // 2
+    return n
