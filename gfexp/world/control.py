@@ -226,28 +226,30 @@ class LQRTracker:
 
     def _lateral(self, state, ref_pose, v0, accel, curvature) -> np.ndarray:
         """Closed form of NAVSIM's H-step product of the lateral A, B, g matrices (same result)."""
-        dt, wb, hor = self.dt, self.vehicle.wheel_base, self.horizon
-        dx, dy = state[:, Ego.X] - ref_pose[:, 0], state[:, Ego.Y] - ref_pose[:, 1]
+        dt, wb, q = self.dt, self.vehicle.wheel_base, self.q_lateral
         c, s = np.cos(ref_pose[:, 2]), np.sin(ref_pose[:, 2])
-        e0 = -dx * s + dy * c
+        e0 = (state[:, Ego.Y] - ref_pose[:, 1]) * c - (state[:, Ego.X] - ref_pose[:, 0]) * s
         psi0 = wrap_angle(state[:, Ego.HEADING] - ref_pose[:, 2])
         delta0 = state[:, Ego.STEER]
-        steps = np.arange(hor)
-        ds = (v0[:, None] + accel[:, None] * dt * steps) * dt  # [N, H] v_j dt
-        # psi_k = psi0 + sum_{j<k} ds_j (delta_j / L - kappa_j), delta_j = delta0 + j dt u.
+        t = _horizon_times(self.horizon, dt)  # [H] j dt
+        ds = (v0 * dt)[:, None] + np.multiply.outer(accel * dt, t)  # [N, H] v_j dt
+        # psi_{k+1} = psi_k + ds_k (delta_k / L - kappa_k), delta_k = delta0 + k dt u; split into
+        # the zero-input part and d/du, then e_H = e0 + sum_k ds_k psi_k.
         inc_free = ds * (delta0[:, None] / wb - curvature)
-        inc_u = ds * (steps * dt / wb)
-        psi_free = psi0[:, None] + np.cumsum(inc_free, axis=1) - inc_free  # psi_k, k < H (u = 0)
-        psi_u = np.cumsum(inc_u, axis=1) - inc_u  # d psi_k / du
-        e_free = e0 + np.sum(ds * psi_free, axis=1)
-        e_u = np.sum(ds * psi_u, axis=1)
-        psi_free_end = wrap_angle(psi_free[:, -1] + inc_free[:, -1])
-        psi_u_end = psi_u[:, -1] + inc_u[:, -1]
-        d_free, d_u = wrap_angle(delta0), hor * dt
-        q = self.q_lateral
-        num = q[0] * e_u * e_free + q[1] * psi_u_end * psi_free_end + q[2] * d_u * d_free
-        den = q[0] * e_u**2 + q[1] * psi_u_end**2 + q[2] * d_u**2 + self.r_lateral
+        inc_u = ds * (t / wb)
+        cum_free, cum_u = inc_free.cumsum(1), inc_u.cumsum(1)
+        e_free = e0 + psi0 * ds.sum(1) + (ds * (cum_free - inc_free)).sum(1)
+        e_u = (ds * (cum_u - inc_u)).sum(1)
+        psi_free, psi_u = wrap_angle(psi0 + cum_free[:, -1]), cum_u[:, -1]
+        d_free, d_u = wrap_angle(delta0), self.horizon * dt
+        num = q[0] * e_u * e_free + q[1] * psi_u * psi_free + q[2] * d_u * d_free
+        den = q[0] * e_u**2 + q[1] * psi_u**2 + (q[2] * d_u**2 + self.r_lateral)
         return -num / den
+
+
+@lru_cache(maxsize=8)
+def _horizon_times(horizon: int, dt: float) -> np.ndarray:
+    return np.arange(horizon) * dt
 
 
 # ---- plans and logs -----------------------------------------------------------------------------
