@@ -1,8 +1,84 @@
-"""The `eval:` block of an experiment config."""
+"""The `eval:` block of an experiment config, and the scorer's thresholds.
+
+Every threshold of the PDM score is a named field with NAVSIM's default (REFERENCE.md §3); fields
+that are gfexp's own choice where NAVSIM's map model differs from ours say so with "gfexp choice".
+"""
 
 from __future__ import annotations
 
+from pydantic import Field
+
 from gfexp.configbase import Strict
+
+
+class ScorerConfig(Strict):
+    """Thresholds and weights of PDMS (NAVSIM v1.1) and EPDMS (NAVSIM v2)."""
+
+    # ---- simulation ------------------------------------------------------------------------
+    horizon_steps: int = 40  # 10 Hz over 4 s -> 41 states (NAVSIM proposal_sampling)
+    dt: float = 0.1
+
+    # ---- NC: no at-fault collision ---------------------------------------------------------
+    stopped_speed: float = 0.05  # m/s: ego or track below this counts as stopped (get_collision_type)
+    behind_angle_deg: float = 150.0  # agent behind the ego when |bearing| > this (nuPlan is_agent_behind)
+    ahead_angle_deg: float = 30.0  # agent ahead of the ego when |bearing| < this (nuPlan is_agent_ahead)
+    nc_static_score: float = 0.5  # at-fault collision with a static object
+    # ---- TTC -------------------------------------------------------------------------------
+    ttc_offsets: tuple[int, ...] = (0, 3, 6, 9)  # steps of forward projection (0..0.9 s)
+    ttc_min_speed: float = 5e-3  # m/s: no TTC check below this ego speed
+    # ---- DDC -------------------------------------------------------------------------------
+    ddc_window_steps: int = 10  # 1 s sliding window
+    ddc_full: float = 2.0  # m of against-traffic progress: below -> 1
+    ddc_half: float = 6.0  # m: below -> 0.5, else 0
+    ddc_skip_intersections: bool = True  # v2 ignores steps inside intersections
+    # ---- TLC -------------------------------------------------------------------------------
+    # gfexp choice: NAVSIM's red-light object is the whole lane-connector polygon; our connectors
+    # cross each other inside intersections, so the object is the connector's first metres only.
+    red_light_zone_m: float = 2.0
+    # ---- LK --------------------------------------------------------------------------------
+    lk_max_deviation: float = 0.5  # m from the centreline
+    lk_max_steps: int = 20  # ceil(2.0 s / 0.1 s) consecutive steps
+    # ---- EP --------------------------------------------------------------------------------
+    ep_min_progress: float = 5.0  # m: below this normaliser, EP = 1 (v1.1 and v2)
+    # ---- comfort (C, HC): bounds must hold at every step -----------------------------------
+    max_lon_accel: float = 2.40  # m/s^2
+    min_lon_accel: float = -4.05  # m/s^2
+    max_abs_lat_accel: float = 4.89  # m/s^2
+    max_abs_jerk: float = 8.37  # m/s^3
+    max_abs_lon_jerk: float = 4.13  # m/s^3
+    max_abs_yaw_accel: float = 1.93  # rad/s^2
+    max_abs_yaw_rate: float = 0.95  # rad/s
+    accel_window: int = 8  # Savitzky-Golay window / order for accelerations
+    accel_poly: int = 2
+    jerk_window: int = 15
+    jerk_poly: int = 2
+    yaw_window: int = 5  # yaw rate (poly 2) and yaw acceleration (poly 3)
+    # ---- EC: two-frame extended comfort ----------------------------------------------------
+    ec_shift_steps: int = 5  # round(0.5 s / 0.1 s)
+    ec_max_accel_rms: float = 0.7  # m/s^2
+    ec_max_jerk_rms: float = 0.5  # m/s^3
+    ec_max_yaw_rate_rms: float = 0.1  # rad/s
+    ec_max_yaw_accel_rms: float = 0.1  # rad/s^2
+    # ---- aggregation -----------------------------------------------------------------------
+    pdms_weights: dict[str, float] = {"ttc": 5.0, "ep": 5.0, "c": 2.0}  # v1.1 (DDC weight 0)
+    epdms_weights: dict[str, float] = {"ep": 5.0, "ttc": 5.0, "lk": 2.0, "hc": 2.0, "ec": 2.0}  # v2
+    human_filter: bool = True  # v2 false-positive filter: m(agent) := 1 where m(human) = 0
+
+
+class ReferenceConfig(Strict):
+    """The PDM-Closed style reference planner that normalises EP (REFERENCE.md §3.1)."""
+
+    speed_fractions: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)  # x the lane speed limit
+    lateral_offsets: tuple[float, ...] = (-1.0, 0.0, 1.0)  # m from the route centreline
+    fallback_speed: float = 15.0  # m/s when a lane has no speed limit
+    idm_min_gap: float = 1.0  # m
+    idm_headway: float = 1.5  # s
+    idm_accel_max: float = 1.5  # m/s^2
+    idm_decel_max: float = 3.0  # m/s^2
+    idm_exponent: float = 4.0
+    # gfexp choice: an agent blocks the reference when its box reaches this close to the
+    # (offset) centreline, measured laterally beyond the ego's half width.
+    corridor_margin: float = 0.3  # m
 
 
 class EvalConfig(Strict):
@@ -10,3 +86,6 @@ class EvalConfig(Strict):
     human_filter: bool = True  # NAVSIM v2 false-positive penalty filter
     postproc: str | None = None  # POSTPROC registry name applied to trajectories before scoring
     miou: bool = True
+    batch_size: int = Field(8, ge=1)  # planner batch during evaluation (does not change results)
+    scorer: ScorerConfig = ScorerConfig()
+    reference: ReferenceConfig = ReferenceConfig()

@@ -1,0 +1,306 @@
+"""Per-scene map geometry for the PDM scorer, built once per scene and queried in bulk.
+
+A `SceneGeometry` holds what every sub-metric asks of the map, in forms shapely answers with one
+vectorised call: the drivable polygon (prepared), an STRtree over lane and intersection polygons,
+the route path (one LineString for progress), the red-light zones, and the agents' boxes over the
+41 simulated steps. `ego_areas` answers, for ego states [P, T, 9], where each box is: off the
+drivable area, over two conflicting lanes, inside an intersection, against traffic, and how far
+its centre is from the nearest on-route centreline.
+
+Route path: the route's lanes chained in order. A lane change (the next route lane is a lateral
+neighbour of the previous one) replaces the previous lane by the neighbour, so the path stays
+monotone; arc length along parallel lanes is nearly equal, which is all progress needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.spatial import cKDTree
+from shapely.ops import substring
+
+from gfexp.eval.config import ScorerConfig
+from gfexp.world.records import (CURRENT_INDEX, PACIFICA, Ego, LightState, SceneRecord, box_corners,
+                                 ego_box)
+
+
+class Polyline:
+    """A centreline resampled to <= `spacing` m, with exact point projection in numpy.
+
+    The nearest vertex is found with a KD-tree; the projection is then the better of the two
+    segments at that vertex, which is exact for the dense, smooth polylines lanes are.
+    """
+
+    def __init__(self, xy: np.ndarray, spacing: float = 1.0):
+        xy = np.asarray(xy, float)[:, :2]
+        seg = np.hypot(*np.diff(xy, axis=0).T)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        n = max(int(np.ceil(s[-1] / spacing)) + 1, 2)
+        si = np.linspace(0.0, s[-1], n)
+        self.xy = np.stack([np.interp(si, s, xy[:, 0]), np.interp(si, s, xy[:, 1])], -1)
+        self.s = si
+        d = np.diff(self.xy, axis=0)
+        self.seg_len = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+        self.tangent = d / self.seg_len[:, None]
+        self.tree = cKDTree(self.xy)
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arc length, signed lateral offset (left +) and distance to the polyline of xy [M, 2]."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        _, j = self.tree.query(xy)
+        cand = np.stack([np.maximum(j - 1, 0), np.minimum(j, len(self.seg_len) - 1)], -1)  # [M, 2]
+        d = xy[:, None] - self.xy[cand]
+        t = self.tangent[cand]
+        along = np.clip(np.einsum("mkd,mkd->mk", d, t), 0.0, self.seg_len[cand])
+        gap = d - along[..., None] * t
+        dist = np.hypot(gap[..., 0], gap[..., 1])
+        k = dist.argmin(-1)
+        m = np.arange(len(xy))
+        lat = t[m, k, 0] * d[m, k, 1] - t[m, k, 1] * d[m, k, 0]
+        return self.s[cand[m, k]] + along[m, k], lat, dist[m, k]
+
+    def heading_at(self, s: np.ndarray) -> np.ndarray:
+        i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.seg_len) - 1)
+        return np.arctan2(self.tangent[i, 1], self.tangent[i, 0])
+
+
+@dataclass
+class EgoAreas:
+    """Where the ego is at each simulated step. All arrays [P, T]."""
+
+    non_drivable: np.ndarray  # bool: some corner outside the drivable area
+    multiple_lanes: np.ndarray  # bool: corners over two lanes that are neither equal nor chained
+    in_intersection: np.ndarray  # bool: centre inside an intersection
+    oncoming: np.ndarray  # bool: centre in a lane, but in no on-route (same-direction) lane
+    lane_deviation: np.ndarray  # float: centre to nearest on-route centreline, m (inf off-route)
+
+
+@dataclass
+class SceneGeometry:
+    record: SceneRecord
+    lane_ids: list[int]
+    lane_polys: list  # [L] prepared lane polygons
+    lane_bounds: np.ndarray  # [L, 4] (xmin, ymin, xmax, ymax) for a cheap pre-filter
+    lane_lines: list[Polyline]  # [L] centrelines
+    lane_in_intersection: np.ndarray  # [L] bool
+    on_route: np.ndarray  # [L] bool: route lanes and their same-direction neighbours
+    conflict: np.ndarray  # [L, L] float 0/1: lanes whose joint occupancy is "multiple lanes"
+    path: Polyline  # route path for progress and for the reference planner
+    path_speed: np.ndarray  # [K] speed limit at each path vertex (m/s)
+    red_zones: list  # polygons of the first metres of light-governed connectors
+    red_zone_light: np.ndarray  # [Z] row of record.light_states for each zone
+    agent_boxes: np.ndarray  # [A, T, 5] boxes over the simulated steps (NaN when absent)
+    agent_velocity: np.ndarray  # [A, T, 2]
+    agent_valid: np.ndarray  # [A, T] bool
+    agent_ignored: np.ndarray  # [A] bool: already overlapping the logged ego at t = 0
+
+    @property
+    def num_lanes(self) -> int:
+        return len(self.lane_ids)
+
+
+def build_geometry(record: SceneRecord, cfg: ScorerConfig) -> SceneGeometry:
+    """Precompute the map and agent geometry of one scene."""
+    lanes = record.map.lanes
+    ids = sorted(lanes)
+    index = {lid: i for i, lid in enumerate(ids)}
+    polys = [lanes[i].polygon() for i in ids]
+    for g in polys + [record.map.drivable] + list(record.map.intersections):
+        shapely.prepare(g)
+    in_int = np.array([lanes[i].in_intersection for i in ids], bool)
+    on_route = np.zeros(len(ids), bool)
+    for lid in _roadblock(record):
+        if lid in index:
+            on_route[index[lid]] = True
+    path_xy, speed = route_path(record)
+    zones, zone_light = _red_zones(record, cfg)
+    steps = slice(CURRENT_INDEX, CURRENT_INDEX + cfg.horizon_steps + 1)
+    boxes = record.agent_boxes[:, steps]
+    valid = ~np.isnan(boxes).any(-1)
+    path = Polyline(path_xy)
+    return SceneGeometry(
+        record=record, lane_ids=ids, lane_polys=polys,
+        lane_bounds=shapely.bounds(polys).reshape(-1, 4),
+        lane_lines=[Polyline(lanes[i].centerline) for i in ids], lane_in_intersection=in_int,
+        on_route=on_route, conflict=_conflict_matrix(record, ids, index, in_int),
+        path=path, path_speed=np.interp(path.s, *speed), red_zones=zones, red_zone_light=zone_light,
+        agent_boxes=boxes, agent_velocity=record.agent_velocity[:, steps], agent_valid=valid,
+        agent_ignored=_initially_overlapping(record, boxes[:, 0], valid[:, 0]),
+    )
+
+
+def _roadblock(record: SceneRecord) -> set[int]:
+    """Route lanes plus, transitively, their same-direction neighbours (NAVSIM's roadblocks)."""
+    lanes, seen = record.map.lanes, set()
+    todo = [lid for lid in record.route if lid in lanes]
+    while todo:
+        lid = todo.pop()
+        if lid in seen:
+            continue
+        seen.add(lid)
+        lane = lanes[lid]
+        todo += [n for n in (lane.left, lane.right) if n is not None and n in lanes]
+    return seen
+
+
+def _conflict_matrix(record, ids, index, in_int) -> np.ndarray:
+    """[L, L]: 1 where occupying both lanes at once means straddling lanes.
+
+    Lanes chained by successor/predecessor are one lane seen twice (a box across their joint);
+    intersection connectors overlap by construction and are left to the intersection flag.
+    """
+    n = len(ids)
+    c = np.ones((n, n))
+    np.fill_diagonal(c, 0.0)
+    for lid in ids:
+        lane = record.map.lanes[lid]
+        for other in lane.successors + lane.predecessors:
+            if other in index:
+                c[index[lid], index[other]] = c[index[other], index[lid]] = 0.0
+    c[in_int, :] = 0.0
+    c[:, in_int] = 0.0
+    return c
+
+
+def route_path(record: SceneRecord) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """The route's vertices [K, 2] and its speed limit as (arc length [K], speed [K])."""
+    lanes = record.map.lanes
+    chain: list[int] = []
+    for lid in record.route:
+        if lid not in lanes or (chain and chain[-1] == lid):
+            continue
+        prev = lanes[chain[-1]] if chain else None
+        if prev is not None and lid in (prev.left, prev.right):
+            chain[-1] = lid  # lane change: follow the neighbour instead
+        else:
+            chain.append(lid)
+    if not chain:  # no usable route: the lane under the ego
+        chain = [_nearest_lane(record)]
+    pts, speed = [], []
+    for lid in chain:
+        cl = np.asarray(lanes[lid].centerline, float)
+        if pts and np.linalg.norm(pts[-1][-1] - cl[0]) < 1e-6:
+            cl = cl[1:]
+        pts.append(cl)
+        speed.append(np.full(len(cl), lanes[lid].speed_limit))
+    xy = np.concatenate(pts)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    return xy, (s, np.concatenate(speed))
+
+
+def _nearest_lane(record: SceneRecord) -> int:
+    p = shapely.Point(record.ego_pose[:2])
+    return min(record.map.lanes, key=lambda i: shapely.LineString(record.map.lanes[i].centerline).distance(p))
+
+
+def _red_zones(record: SceneRecord, cfg: ScorerConfig) -> tuple[list, np.ndarray]:
+    zones, rows = [], []
+    for row, light in enumerate(record.map.lights):
+        for lid in light.lane_ids:
+            lane = record.map.lanes.get(lid)
+            if lane is None:
+                continue
+            line = shapely.LineString(lane.centerline)
+            head = substring(line, 0.0, min(cfg.red_light_zone_m, line.length))
+            zones.append(head.buffer(lane.width / 2, cap_style="flat"))
+            rows.append(row)
+    return zones, np.array(rows, int)
+
+
+def _initially_overlapping(record: SceneRecord, boxes0: np.ndarray, valid0: np.ndarray) -> np.ndarray:
+    """Agents already overlapping the logged ego at t = 0 (NAVSIM ignores these tracks)."""
+    from gfexp.eval.collision import boxes_overlap
+
+    ego = np.broadcast_to(ego_box(record.ego_log[CURRENT_INDEX]), boxes0.shape)
+    out = np.zeros(len(boxes0), bool)
+    if valid0.any():
+        out[valid0] = boxes_overlap(ego[valid0], boxes0[valid0])
+    return out
+
+
+# ---- queries ---------------------------------------------------------------------------------
+
+
+def ego_boxes(states: np.ndarray) -> np.ndarray:
+    """Ego boxes [..., 5] (centre, heading, Pacifica size) of rear-axle states [..., 9]."""
+    return ego_box(states, PACIFICA)
+
+
+def ego_areas(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> EgoAreas:
+    """Classify every ego box of `states` [P, T, 9] against the map."""
+    boxes = ego_boxes(states)
+    P, T = boxes.shape[:2]
+    corners = box_corners(boxes).reshape(-1, 4, 2)  # [PT, 4, 2]
+    centre = boxes[..., :2].reshape(-1, 2)
+    drivable = geo.record.map.drivable
+    on_drivable = shapely.intersects_xy(drivable, corners[..., 0].ravel(), corners[..., 1].ravel())
+    pts = np.concatenate([corners, centre[:, None]], axis=1)  # [PT, 5, 2], centre last
+    touched = _in_lanes(geo, pts.reshape(-1, 2)).reshape(P * T, 5, -1)  # [PT, 5, L]
+    lanes_any = touched.any(1).astype(float)
+    multiple = ((lanes_any @ geo.conflict) * lanes_any).sum(-1) > 0
+    centre_in = touched[:, 4]
+    centre_lane = centre_in & ~geo.lane_in_intersection
+    in_int = (centre_in & geo.lane_in_intersection).any(-1)
+    for poly in geo.record.map.intersections:
+        in_int |= shapely.intersects_xy(poly, centre[:, 0], centre[:, 1])
+    oncoming = centre_lane.any(-1) & ~(centre_lane & geo.on_route).any(-1)
+    return EgoAreas(
+        non_drivable=~on_drivable.reshape(P, T, 4).all(-1),
+        multiple_lanes=multiple.reshape(P, T),
+        in_intersection=in_int.reshape(P, T),
+        oncoming=oncoming.reshape(P, T),
+        lane_deviation=_lane_deviation(geo, centre, centre_in).reshape(P, T),
+    )
+
+
+def _in_lanes(geo: SceneGeometry, xy: np.ndarray) -> np.ndarray:
+    """[M, L] bool: point inside (or on) each lane polygon; bounding boxes pre-filter."""
+    out = np.zeros((len(xy), geo.num_lanes), bool)
+    for i, (poly, (x0, y0, x1, y1)) in enumerate(zip(geo.lane_polys, geo.lane_bounds)):
+        near = np.nonzero((xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1))[0]
+        if len(near):
+            out[near, i] = shapely.intersects_xy(poly, xy[near, 0], xy[near, 1])
+    return out
+
+
+def _lane_deviation(geo: SceneGeometry, centres: np.ndarray, centre_lanes: np.ndarray) -> np.ndarray:
+    """Distance of each centre to the nearest centreline among the on-route lanes it is in (else inf)."""
+    out = np.full(len(centres), np.inf)
+    for i in np.nonzero(geo.on_route)[0]:
+        idx = np.nonzero(centre_lanes[:, i])[0]
+        if len(idx):
+            out[idx] = np.minimum(out[idx], geo.lane_lines[i].project(centres[idx])[2])
+    return out
+
+
+def path_progress(geo: SceneGeometry, xy: np.ndarray) -> np.ndarray:
+    """Arc length [...] of points [..., 2] projected onto the route path."""
+    return geo.path.project(xy)[0].reshape(np.shape(xy)[:-1])
+
+
+def red_light_violation(geo: SceneGeometry, states: np.ndarray) -> np.ndarray:
+    """[P] bool: the ego box touches a red-light zone while its light is red (TLC = 0)."""
+    P, T = states.shape[:2]
+    if not geo.red_zones:
+        return np.zeros(P, bool)
+    red = geo.record.light_states[geo.red_zone_light, CURRENT_INDEX:CURRENT_INDEX + T] == LightState.RED  # [Z, T]
+    if not red.any():
+        return np.zeros(P, bool)
+    polys = shapely.polygons(box_corners(ego_boxes(states)).reshape(-1, 4, 2))
+    poly_idx, zone_idx = shapely.STRtree(geo.red_zones).query(polys, predicate="intersects")
+    t = poly_idx % T
+    hit = red[zone_idx, t]
+    out = np.zeros(P, bool)
+    out[poly_idx[hit] // T] = True
+    return out
+
+
+def speed(states: np.ndarray) -> np.ndarray:
+    """Ego speed [...] of states [..., 9]."""
+    return np.hypot(states[..., Ego.VX], states[..., Ego.VY])

@@ -1,0 +1,290 @@
+"""PDMS (NAVSIM v1.1) and EPDMS (NAVSIM v2) on gfexp scene records, with every sub-metric.
+
+Per scene, three kinds of 8-pose plans are simulated in one batched LQR + kinematic-bicycle call
+(`gfexp.world.control.simulate_plan`, 10 Hz over 4 s, 41 states): row 0 the planner's plan, row 1
+the human (expert) log sampled at 0.5 s (for the false-positive filter), rows 2.. the 15
+PDM-Closed proposals (`reference.py`). Then, on every row at once:
+
+    NC   no at-fault collision {0, 0.5, 1}           collision.py
+    DAC  every corner on the drivable area {0, 1}
+    DDC  against-traffic progress in a 1 s window {0, 0.5, 1}
+    TLC  no red-light zone entered {0, 1}
+    TTC  constant-velocity forward projection {0, 1}   collision.py
+    EP   route progress / the best of (reference, planner) [0, 1]
+    C    six comfort bounds over the simulation (v1.1)   comfort.py
+    LK   off the centreline > 0.5 m for 20 steps outside intersections -> 0
+    HC   comfort bounds over logged past + simulation
+    EC   two-frame comfort against the plan of 0.5 s earlier (1 when that frame is absent)
+
+    PDMS  = NC DAC (5 TTC + 5 EP_v1.1 + 2 C) / 12
+    EPDMS = NC DAC DDC TLC (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16   (human filter applied)
+
+Simplifications against NAVSIM (each a consequence of our map model or of speed):
+- occupancy is tested at every 0.1 s step against the logged boxes (NAVSIM: every 2nd step);
+- "multiple lanes" means corners in two lanes not chained by successor/predecessor, intersection
+  connectors excluded; "on route" means the route lanes and their same-direction neighbours;
+- LK measures the centre's distance to the nearest on-route lane centreline (off-route = inf);
+- the red-light object is the first `red_light_zone_m` of a governed connector (see config);
+- the reference is the best of the 15 proposals by PDMS v1.1 computed among the proposals; EP
+  then normalises by max(reference, planner) as NAVSIM's two-proposal batch does;
+- EC is scored only where the previous token (record.prev_token) was scored in the same call,
+  else EC = 1 (NAVSIM one-stage has the same dependency on its adjacency mapping).
+Sub-metric columns of a row are the honest (unfiltered) values; `filtered` names the ones the
+human filter overrode, and `epdms` uses the filtered values when the filter is on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Sequence
+
+import numpy as np
+
+from gfexp.errors import UserError
+from gfexp.eval import collision, comfort
+from gfexp.eval.config import ReferenceConfig, ScorerConfig
+from gfexp.eval.geometry import SceneGeometry, build_geometry, ego_areas, path_progress, red_light_violation
+from gfexp.eval.reference import reference_proposals
+from gfexp.progress import progress
+from gfexp.world import control
+from gfexp.world.records import CURRENT_INDEX, STEPS_PER_POSE, SceneRecord, poses_world_to_ego
+
+NUM_POSES = 8
+AGENT, HUMAN, FIRST_PROPOSAL = 0, 1, 2
+EPDMS_MULTIPLIERS = ("nc", "dac", "ddc", "tlc")
+FILTERED = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
+
+
+@dataclass
+class ScoreRow:
+    """One scene's scores (sub-metrics unfiltered; `epdms` after the human filter if on)."""
+
+    token: str
+    scenario: str
+    nc: float
+    dac: float
+    ddc: float
+    tlc: float
+    ttc: float
+    ep: float  # v2 rule
+    ep_pdms: float  # v1.1 rule
+    c: float
+    lk: float
+    hc: float
+    ec: float
+    progress: float  # m along the route (raw)
+    pdms: float
+    epdms: float
+    human_epdms: float  # the logged human's own EPDMS, unfiltered (sanity)
+    has_prev: bool
+    filtered: str  # ';'-joined sub-metrics overridden by the human filter
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+SUBMETRICS = ("nc", "dac", "ddc", "tlc", "ttc", "ep", "ep_pdms", "c", "lk", "hc", "ec")
+ROW_FIELDS = tuple(f.name for f in fields(ScoreRow))
+
+
+# ---- input checks ---------------------------------------------------------------------------
+
+
+def check_plan(plan, *, token: str = "?") -> np.ndarray:
+    """The planner's plan as float64 [8, 3], else a UserError naming `trajectory`."""
+    a = np.asarray(plan, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise UserError(f"scene {token}: plan must have shape [8, 3] (x, y, heading)", key="trajectory",
+                        value=tuple(a.shape))
+    if a.shape[0] != NUM_POSES:
+        raise UserError(f"scene {token}: plan needs {NUM_POSES} poses at 0.5 s, got {a.shape[0]}",
+                        key="trajectory", value=tuple(a.shape))
+    if not np.isfinite(a).all():
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise UserError(f"scene {token}: plan contains NaN or inf (first at pose {bad[0]}, column {bad[1]})",
+                        key="trajectory")
+    return a
+
+
+def human_plan(record: SceneRecord) -> np.ndarray:
+    """The logged future at 0.5 s as an 8-pose plan [8, 3] in the current ego frame."""
+    idx = CURRENT_INDEX + STEPS_PER_POSE * np.arange(1, NUM_POSES + 1)
+    return poses_world_to_ego(record.ego_log[idx, :3], record.ego_pose)
+
+
+# ---- sub-metrics on simulated rows ----------------------------------------------------------
+
+
+def _ddc(geo: SceneGeometry, states: np.ndarray, areas, cfg: ScorerConfig) -> np.ndarray:
+    centre = collision.ego_boxes(states)[..., :2]
+    step = np.r_["-1", np.zeros(states.shape[:1] + (1,)), np.linalg.norm(np.diff(centre, axis=1), axis=-1)]
+    mask = areas.oncoming & ~areas.in_intersection if cfg.ddc_skip_intersections else areas.oncoming
+    c = np.cumsum(step * mask, axis=1)  # against-traffic distance up to each step
+    w = min(cfg.ddc_window_steps, c.shape[1] - 1)
+    worst = np.max(c[:, w:] - c[:, :-w], axis=1)  # sums of w consecutive displacements (step[0] = 0)
+    return np.where(worst < cfg.ddc_full, 1.0, np.where(worst < cfg.ddc_half, 0.5, 0.0))
+
+
+def _lk(areas, cfg: ScorerConfig) -> np.ndarray:
+    """0 where the deviation exceeds the bound for `lk_max_steps` consecutive non-intersection steps."""
+    off = areas.lane_deviation > cfg.lk_max_deviation
+    count = np.zeros(off.shape[0], int)
+    fail = np.zeros(off.shape[0], bool)
+    for t in range(off.shape[1]):
+        skip = areas.in_intersection[:, t]  # neither counts nor resets
+        count = np.where(skip, count, np.where(off[:, t], count + 1, 0))
+        fail |= count >= cfg.lk_max_steps
+    return np.where(fail, 0.0, 1.0)
+
+
+def row_metrics(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> dict[str, np.ndarray]:
+    """Every per-row sub-metric except EP and EC, for states [N, 41, 9]. Values [N]."""
+    areas = ego_areas(geo, states, cfg)
+    nc, _, first = collision.no_collision(geo, states, areas, cfg)
+    centre = collision.ego_boxes(states[:, [0, -1]])[..., :2]
+    s = path_progress(geo, centre)
+    return {
+        "nc": nc,
+        "dac": np.where(areas.non_drivable.any(1), 0.0, 1.0),
+        "ddc": _ddc(geo, states, areas, cfg),
+        "tlc": np.where(red_light_violation(geo, states), 0.0, 1.0),
+        "ttc": collision.time_to_collision(geo, states, areas, first, cfg),
+        "c": comfort.comfort(states, cfg),
+        "lk": _lk(areas, cfg),
+        "hc": comfort.history_comfort(geo.record.ego_log[:CURRENT_INDEX], states, cfg),
+        "progress": np.maximum(s[:, 1] - s[:, 0], 0.0),
+    }
+
+
+# ---- scores ---------------------------------------------------------------------------------
+
+
+def pdms_formula(m: dict, cfg: ScorerConfig):
+    """PDMS v1.1 = NC DAC (5 TTC + 5 EP + 2 C) / 12 (EP under the key 'ep_pdms')."""
+    w = cfg.pdms_weights
+    weighted = (w["ttc"] * m["ttc"] + w["ep"] * m["ep_pdms"] + w["c"] * m["c"]) / sum(w.values())
+    return m["nc"] * m["dac"] * weighted
+
+
+def epdms_formula(m: dict, cfg: ScorerConfig):
+    """EPDMS v2 = NC DAC DDC TLC (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16."""
+    w = cfg.epdms_weights
+    weighted = sum(w[k] * m[k] for k in w) / sum(w.values())
+    return np.prod([m[k] for k in EPDMS_MULTIPLIERS], axis=0) * weighted
+
+
+def ep_v11(raw: np.ndarray, mult: np.ndarray, ref_raw: float, ref_mult: float, cfg: ScorerConfig):
+    """v1.1 EP: masked progress over the better masked progress; 1 (0 if masked out) below 5 m."""
+    norm = np.maximum(raw * mult, ref_raw * ref_mult)
+    ratio = raw * mult / np.maximum(norm, 1e-9)
+    return np.where(norm > cfg.ep_min_progress, ratio, np.where(mult > 0, 1.0, 0.0))
+
+
+def ep_v2(raw: np.ndarray, mult: np.ndarray, ref_raw: float, ref_mult: float, cfg: ScorerConfig):
+    """v2 EP: own (unmasked) progress over the best masked progress, clipped; 1 below 5 m."""
+    norm = np.maximum(raw * mult, ref_raw * ref_mult)
+    return np.where(norm > cfg.ep_min_progress, np.clip(raw / np.maximum(norm, 1e-9), 0, 1), 1.0)
+
+
+def _with_ep(m: dict, cfg: ScorerConfig) -> tuple[dict, int]:
+    """Add EP to every row: pick the reference among the proposals, then normalise by it."""
+    raw = m["progress"]
+    m11, m2 = m["nc"] * m["dac"], np.prod([m[k] for k in EPDMS_MULTIPLIERS], axis=0)
+    props = slice(FIRST_PROPOSAL, None)
+    best = np.max(raw[props] * m11[props])
+    own = dict(m, ep_pdms=ep_v11(raw, m11, best, 1.0, cfg), ec=np.ones_like(raw))
+    ref = FIRST_PROPOSAL + int(np.argmax(pdms_formula({k: v[props] for k, v in own.items()}, cfg)))
+    m = dict(m, ep_pdms=ep_v11(raw, m11, raw[ref], m11[ref], cfg), ep=ep_v2(raw, m2, raw[ref], m2[ref], cfg))
+    return m, ref
+
+
+@dataclass
+class SceneSim:
+    """One scene's simulated rows [2 + Q, 41, 9] and their metrics (EC not yet set)."""
+
+    record: SceneRecord
+    states: np.ndarray
+    metrics: dict
+    reference: int
+
+
+def simulate_scenes(records: Sequence[SceneRecord], plans: np.ndarray, cfg: ScorerConfig,
+                    ref_cfg: ReferenceConfig) -> list[SceneSim]:
+    """Simulate the planner, the human and the proposals of many scenes in one tracker call."""
+    geos = [build_geometry(r, cfg) for r in records]
+    proposals = reference_proposals(geos, ref_cfg, dt=cfg.dt, horizon_steps=cfg.horizon_steps)
+    batch = [np.concatenate([p[None], human_plan(r)[None], q]) for r, p, q in zip(records, plans, proposals)]
+    sizes = [len(b) for b in batch]
+    initial = np.concatenate([np.repeat(r.ego_log[CURRENT_INDEX][None], n, 0) for r, n in zip(records, sizes)])
+    states = control.simulate_plan(initial, np.concatenate(batch))
+    out, start = [], 0
+    for rec, geo, n in zip(records, geos, sizes):
+        st = states[start:start + n]
+        start += n
+        m, ref = _with_ep(row_metrics(geo, st, cfg), cfg)
+        out.append(SceneSim(rec, st, m, ref))
+    return out
+
+
+def finish_row(sim: SceneSim, prev: SceneSim | None, cfg: ScorerConfig) -> ScoreRow:
+    """EC from the previous frame, the human filter, PDMS and EPDMS of the planner's row."""
+    m = {k: v[[AGENT, HUMAN]].astype(float) for k, v in sim.metrics.items()}
+    m["ec"] = np.ones(2)
+    if prev is not None:
+        m["ec"] = comfort.two_frame_comfort(sim.states[[AGENT, HUMAN]], prev.states[[AGENT, HUMAN]], cfg)
+    agent = {k: float(v[0]) for k, v in m.items()}
+    human = {k: float(v[1]) for k, v in m.items()}
+    filtered = [k for k in FILTERED if cfg.human_filter and human[k] == 0.0]
+    scored = dict(agent, **{k: 1.0 for k in filtered})
+    return ScoreRow(
+        token=sim.record.token, scenario=sim.record.scenario,
+        **{k: agent[k] for k in SUBMETRICS}, progress=agent["progress"],
+        pdms=float(pdms_formula(agent, cfg)), epdms=float(epdms_formula(scored, cfg)),
+        human_epdms=float(epdms_formula(human, cfg)), has_prev=prev is not None,
+        filtered=";".join(filtered),
+    )
+
+
+def score_scene(record: SceneRecord, plan_ego, *, prev: tuple[SceneRecord, np.ndarray] | None = None,
+                config: ScorerConfig | None = None, reference: ReferenceConfig | None = None) -> ScoreRow:
+    """Score one plan [8, 3] (current ego frame) on its scene.
+
+    Args:
+        prev: the scene and plan of the token 0.5 s earlier (for EC); None scores EC = 1.
+    """
+    cfg, ref_cfg = config or ScorerConfig(), reference or ReferenceConfig()
+    records = [record] + ([prev[0]] if prev is not None else [])
+    plans = [check_plan(plan_ego, token=record.token)]
+    if prev is not None:
+        plans.append(check_plan(prev[1], token=prev[0].token))
+    sims = simulate_scenes(records, np.stack(plans), cfg, ref_cfg)
+    return finish_row(sims[0], sims[1] if prev is not None else None, cfg)
+
+
+def score_split(records: Sequence[SceneRecord], plans, *, config: ScorerConfig | None = None,
+                reference: ReferenceConfig | None = None, chunk: int = 32) -> list[ScoreRow]:
+    """Score plans [S, 8, 3] on their records; EC pairs tokens with their `prev_token`."""
+    cfg, ref_cfg = config or ScorerConfig(), reference or ReferenceConfig()
+    if len(plans) != len(records):
+        raise UserError(f"{len(plans)} plans for {len(records)} scenes", key="trajectory")
+    plans = np.stack([check_plan(p, token=r.token) for r, p in zip(records, plans)]) if len(records) else []
+    sims: dict[str, SceneSim] = {}
+    bar = progress(total=len(records), desc="scoring")
+    for i in range(0, len(records), chunk):
+        for sim in simulate_scenes(records[i:i + chunk], plans[i:i + chunk], cfg, ref_cfg):
+            sims[sim.record.token] = sim
+        bar.update(len(records[i:i + chunk]))
+    bar.close()
+    return [finish_row(sims[r.token], sims.get(r.prev_token) if r.prev_token else None, cfg) for r in records]
+
+
+def aggregate(rows: Sequence[ScoreRow]) -> dict:
+    """Means over scenes of every sub-metric, PDMS and EPDMS, plus counts (NAVSIM: mean of rows)."""
+    if not rows:
+        return {"scenes": 0}
+    out = {k: float(np.mean([getattr(r, k) for r in rows])) for k in SUBMETRICS + ("pdms", "epdms")}
+    out["human_epdms"] = float(np.mean([r.human_epdms for r in rows]))
+    out["scenes"] = len(rows)
+    out["scenes_with_prev"] = int(sum(r.has_prev for r in rows))
+    out["filtered_scenes"] = int(sum(bool(r.filtered) for r in rows))
+    return out

@@ -1,0 +1,166 @@
+"""PDM-Closed style reference planner: 15 proposals that normalise EP (REFERENCE.md §3.1).
+
+Each proposal follows the route path shifted laterally by an offset in {-1, 0, +1} m, at a
+speed given by IDM towards a target of {0.2 .. 1.0} x the lane's speed limit. The IDM leader at
+each step is the nearest logged agent ahead whose box reaches into the proposal's corridor
+(non-reactive: agents follow their log), or the stop line of a red light on the path. Proposals
+are returned as 8 poses in the current ego frame, so they are simulated with the same LQR tracker
+as the planner's output; the scorer picks the best-scoring one as the reference (what
+PDM-Closed's own scoring does), and EP divides by the better of it and the planner.
+
+Simplifications against NAVSIM's PDM-Closed: the path is the route's lane chain, not a
+Dijkstra search over the map; IDM runs on the path's arc length with a semi-implicit Euler step;
+the leader is found with a corridor test on projected boxes, not occupancy-map polygons.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gfexp.eval.config import ReferenceConfig
+from gfexp.eval.geometry import Polyline, SceneGeometry
+from gfexp.world.records import (CURRENT_INDEX, PACIFICA, STEPS_PER_POSE, Ego, LightState,
+                                 poses_world_to_ego, wrap_angle)
+
+
+class PathFrame:
+    """Poses, projections and speed limits along the route path (a geometry.Polyline)."""
+
+    def __init__(self, path: Polyline, speed: np.ndarray):
+        self.path, self.speed = path, speed
+
+    def pose(self, s: np.ndarray, offset: np.ndarray) -> np.ndarray:
+        """Poses [..., 3] at arc length s [...] shifted left by `offset` [...] m (extrapolated past the end)."""
+        p = self.path
+        i = np.clip(np.searchsorted(p.s, s, side="right") - 1, 0, len(p.seg_len) - 1)
+        t = p.tangent[i]
+        base = p.xy[i] + (s - p.s[i])[..., None] * t
+        normal = np.stack([-t[..., 1], t[..., 0]], -1)
+        return np.concatenate([base + offset[..., None] * normal, np.arctan2(t[..., 1], t[..., 0])[..., None]], -1)
+
+    def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arc length, signed lateral offset (left +) and path heading of points [..., 2]."""
+        shape = np.shape(xy)[:-1]
+        s, lat, _ = self.path.project(xy)
+        return s.reshape(shape), lat.reshape(shape), self.path.heading_at(s).reshape(shape)
+
+    def speed_limit(self, s: float, fallback: float) -> float:
+        v = float(np.interp(s, self.path.s, self.speed))
+        return v if np.isfinite(v) and v > 0 else fallback
+
+
+def _obstacles(geo: SceneGeometry, frame: PathFrame, offsets: np.ndarray, cfg: ReferenceConfig,
+               steps: int):
+    """Per proposal and step: rear edge position (arc length) and speed of blockers along the path.
+
+    Returns:
+        rear [Q, T, A + Z] arc length of each blocker's rear edge (inf when not blocking);
+        vel [Q, T, A + Z] its speed along the path.
+    """
+    boxes = geo.agent_boxes[:, :steps + 1]  # [A, T, 5]
+    valid = geo.agent_valid[:, :steps + 1]
+    A, T = boxes.shape[:2]
+    s, lat, h = frame.project(np.nan_to_num(boxes[..., :2]))
+    dh = wrap_angle(np.nan_to_num(boxes[..., 2]) - h)
+    half_lat = 0.5 * (np.abs(boxes[..., 3] * np.sin(dh)) + np.abs(boxes[..., 4] * np.cos(dh)))
+    half_lon = 0.5 * (np.abs(boxes[..., 3] * np.cos(dh)) + np.abs(boxes[..., 4] * np.sin(dh)))
+    reach = PACIFICA.width / 2 + cfg.corridor_margin + np.nan_to_num(half_lat)
+    blocking = (np.abs(lat[None] - offsets[:, None, None]) < reach[None]) & valid[None]  # [Q, A, T]
+    rear = np.where(blocking, (s - np.nan_to_num(half_lon))[None], np.inf)
+    vx, vy = np.nan_to_num(geo.agent_velocity[:, :steps + 1]).transpose(2, 0, 1)
+    vel = vx * np.cos(h) + vy * np.sin(h)
+    stop_s = _red_stop_lines(geo, frame, steps)  # [T, Z]
+    rear = np.concatenate([rear.transpose(0, 2, 1),
+                           np.broadcast_to(stop_s, (len(offsets),) + stop_s.shape)], axis=2)
+    vel = np.concatenate([vel.T, np.zeros_like(stop_s)], axis=1)
+    # one never-blocking column so that every step has a (possibly infinite) leader
+    rear = np.concatenate([rear, np.full(rear.shape[:2] + (1,), np.inf)], axis=2)
+    vel = np.concatenate([vel, np.zeros((vel.shape[0], 1))], axis=1)
+    return rear, np.broadcast_to(vel, rear.shape)
+
+
+def _red_stop_lines(geo: SceneGeometry, frame: PathFrame, steps: int) -> np.ndarray:
+    """[T, Z] arc length of the entry of each light-governed lane on the path while red, else inf."""
+    rec = geo.record
+    out = []
+    for row, light in enumerate(rec.map.lights):
+        for lid in light.lane_ids:
+            lane = rec.map.lanes.get(lid)
+            if lane is None:
+                continue
+            s, lat, _ = frame.project(np.asarray(lane.centerline[:1], float))
+            if abs(lat[0]) > lane.width / 2:  # this connector's entry is not on our path
+                continue
+            red = rec.light_states[row, CURRENT_INDEX:CURRENT_INDEX + steps + 1] == LightState.RED
+            out.append(np.where(red, s[0], np.inf))
+    return np.stack(out, -1) if out else np.full((steps + 1, 0), np.inf)
+
+
+def idm_rollout(s0: np.ndarray, v0: np.ndarray, target: np.ndarray, rear: np.ndarray, vel: np.ndarray,
+                cfg: ReferenceConfig, dt: float) -> np.ndarray:
+    """Arc length [Q, T] of each proposal's rear axle under IDM (Treiber et al.).
+
+    Args:
+        s0, v0, target: [Q] start arc length, start speed, desired speed.
+        rear: [Q, T, B] blocker rear edges along the path (inf: no blocker); vel [Q, T, B] their speeds.
+    """
+    Q, T = rear.shape[:2]
+    front = PACIFICA.rear_axle_to_center + PACIFICA.length / 2
+    s, v = s0.astype(float).copy(), np.maximum(v0, 0.0).astype(float)
+    out = np.empty((Q, T))
+    out[:, 0] = s
+    q = np.arange(Q)
+    sqrt_ab = 2 * np.sqrt(cfg.idm_accel_max * cfg.idm_decel_max)
+    for t in range(T - 1):
+        ahead = rear[:, t] > s[:, None] + PACIFICA.rear_axle_to_center  # blockers beside are ignored
+        gap_all = np.where(ahead, rear[:, t] - (s[:, None] + front), np.inf)
+        lead = gap_all.argmin(-1)
+        gap = gap_all[q, lead]
+        has_lead = np.isfinite(gap)
+        dv = np.where(has_lead, v - vel[q, t, lead], 0.0)
+        s_star = np.maximum(cfg.idm_min_gap + v * cfg.idm_headway + v * dv / sqrt_ab, 0.0)
+        interaction = np.where(has_lead, (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
+        free = 1 - (v / np.maximum(target, 0.1)) ** cfg.idm_exponent
+        acc = np.clip(cfg.idm_accel_max * (free - interaction), -cfg.idm_decel_max, cfg.idm_accel_max)
+        v = np.maximum(v + acc * dt, 0.0)
+        s = s + v * dt
+        out[:, t + 1] = s
+    return out
+
+
+def _pad_cat(arrays: list[np.ndarray], fill: float) -> np.ndarray:
+    """Concatenate [Q_i, T, B_i] arrays along Q, padding B with `fill`."""
+    b = max(a.shape[2] for a in arrays)
+    return np.concatenate([np.pad(a, ((0, 0), (0, 0), (0, b - a.shape[2])), constant_values=fill)
+                           for a in arrays])
+
+
+def reference_proposals(geos: list[SceneGeometry], cfg: ReferenceConfig, *, dt: float = 0.1,
+                        horizon_steps: int = 40) -> list[np.ndarray]:
+    """The PDM-Closed proposals of each scene as 8-pose plans [Q, 8, 3] in its current ego frame.
+
+    Q = len(speed_fractions) x len(lateral_offsets) (15), speed-major order. One IDM rollout
+    serves all scenes.
+    """
+    fr, off = np.meshgrid(np.asarray(cfg.speed_fractions), np.asarray(cfg.lateral_offsets), indexing="ij")
+    fr, off = fr.ravel(), off.ravel()
+    Q = len(fr)
+    frames, s0, v0, target, rears, vels = [], [], [], [], [], []
+    for geo in geos:
+        frame = PathFrame(geo.path, geo.path_speed)
+        ego = geo.record.ego_log[CURRENT_INDEX]
+        start = float(frame.project(ego[None, :2])[0][0])
+        frames.append(frame)
+        s0.append(np.full(Q, start))
+        v0.append(np.full(Q, np.hypot(ego[Ego.VX], ego[Ego.VY])))
+        target.append(fr * frame.speed_limit(start, cfg.fallback_speed))
+        rear, vel = _obstacles(geo, frame, off, cfg, horizon_steps)
+        rears.append(rear)
+        vels.append(vel)
+    if not geos:
+        return []
+    s = idm_rollout(np.concatenate(s0), np.concatenate(v0), np.concatenate(target),
+                    _pad_cat(rears, np.inf), _pad_cat(vels, 0.0), cfg, dt)
+    idx = np.arange(STEPS_PER_POSE, horizon_steps + 1, STEPS_PER_POSE)
+    offsets = np.broadcast_to(off[:, None], (Q, len(idx)))
+    return [poses_world_to_ego(frame.pose(s[i * Q:(i + 1) * Q, idx], offsets), geo.record.ego_pose)
+            for i, (frame, geo) in enumerate(zip(frames, geos))]
