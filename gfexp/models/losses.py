@@ -42,7 +42,8 @@ def nll_from_log_probs(log_probs: torch.Tensor, labels: torch.Tensor) -> torch.T
         log_probs: [B, C, H, W] log p per class (sums to one over C after exp).
         labels: [B, H, W] int64 in 0..C-1.
     """
-    return F.nll_loss(log_probs, labels)
+    # contiguous: nll_loss2d's backward fails on a permuted view ("grad_input must be contiguous")
+    return F.nll_loss(log_probs.contiguous(), labels)
 
 
 def lovasz_grad(fg_sorted: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,139 @@
+"""The `Head` interface and the small building blocks every head shares.
+
+A head is built from the `ReprSpec` its backend promises plus keyword-only knobs, and consumes only a
+`SceneRepr`, so every head runs on every backend. Call order, per batch:
+
+    head = HEAD.get(name).from_config(params, spec, anchors=...)   # once
+    out = head(repr)                  # -> PlannerOutput (trajectory, candidates, scores, stages)
+    losses = head.loss(out, targets)  # -> {"name": scalar tensor, ...}, already weighted
+
+Config-to-args mapping lives in one place per head: its pydantic `Params` model, whose field names
+are the dotted keys `model.head.params.<field>` that sweeps set.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+import torch
+from pydantic import ValidationError
+from torch import nn
+
+from gfexp.configbase import Strict
+from gfexp.data.contract import STATUS_DIM, Targets
+from gfexp.errors import UserError
+from gfexp.models.repr import PlannerOutput, ReprSpec, SceneRepr
+
+
+def parse_params(model: type[Strict], params: dict[str, Any], *, prefix: str,
+                 file: str | None = None) -> Strict:
+    """Validate a params dict against `model`; errors name the dotted key, the value and the choices."""
+    try:
+        return model(**params)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        allowed = sorted(model.model_fields) if err["type"] == "extra_forbidden" else None
+        value = err.get("input") if err["type"] != "extra_forbidden" else loc
+        key = ".".join(k for k in (prefix, loc) if k) or None
+        raise UserError(err["msg"], file=file, key=key, value=value,
+                        allowed=allowed) from None
+
+
+def sine_embed(xy: torch.Tensor, num_feats: int = 64, range_m: float = 32.0,
+               temperature: float = 10000.0) -> torch.Tensor:
+    """Sinusoidal embedding of BEV coordinates, DAB-DETR style (REFERENCE §1.5).
+
+    Args:
+        xy: [..., 2] metres, ego frame; normalised by `range_m` before the frequencies.
+        num_feats: features per coordinate (even).
+    Returns:
+        [..., 2 * num_feats] with the x features first, then y; (sin, cos) interleaved.
+    """
+    dim_t = torch.arange(num_feats, dtype=torch.float32, device=xy.device)
+    dim_t = temperature ** (2 * torch.div(dim_t, 2, rounding_mode="floor") / num_feats)
+    pos = (xy.float() / range_m)[..., None] * (2 * math.pi) / dim_t  # [..., 2, F]
+    emb = torch.stack([pos[..., 0::2].sin(), pos[..., 1::2].cos()], dim=-1).flatten(-2)  # [..., 2, F]
+    return emb.flatten(-2).to(xy.dtype)
+
+
+def mlp(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
+    """Linear-ReLU-Linear, the two-layer MLP of TransFuser's heads."""
+    return nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, out_dim))
+
+
+def poses_from_raw(raw: torch.Tensor, xy_offset: torch.Tensor | None = None) -> torch.Tensor:
+    """Turn a raw [..., T, 3] prediction into poses: heading = tanh * pi, xy optionally offset."""
+    xy = raw[..., :2] if xy_offset is None else raw[..., :2] + xy_offset
+    return torch.cat([xy, torch.tanh(raw[..., 2:3]) * math.pi], dim=-1)
+
+
+class TokenMemory(nn.Module):
+    """Keys/values a head attends to: tokens projected to the head width plus a position embedding.
+
+    Args:
+        token_dim: D of the backend's tokens.
+        dim: the head's width.
+        pos_embed: add a learned projection of the tokens' sinusoidal BEV position (UNVERIFIED; default
+            on, so heads see geometry even when a backend does not encode it in its tokens).
+    """
+
+    def __init__(self, token_dim: int, dim: int, *, pos_embed: bool = True):
+        super().__init__()
+        self.proj = nn.Identity() if token_dim == dim else nn.Linear(token_dim, dim)
+        self.pos = nn.Linear(128, dim) if pos_embed else None
+
+    def forward(self, repr: SceneRepr) -> torch.Tensor:
+        """[B, N, D] tokens -> [B, N, dim]."""
+        mem = self.proj(repr.tokens)
+        if self.pos is not None:
+            mem = mem + self.pos(sine_embed(repr.positions, 64).to(mem.dtype))
+        return mem
+
+
+class Head(nn.Module, ABC):
+    """A planning head: SceneRepr -> trajectory (+ candidates and scores), and its own loss.
+
+    Subclasses set `Params` (a Strict pydantic model of their knobs) and implement `forward` and
+    `loss`. `from_config` maps a params dict to constructor keywords; anchors are passed only to
+    heads whose `uses_anchors` is True.
+    """
+
+    Params: ClassVar[type[Strict]]
+    uses_anchors: ClassVar[bool] = False
+
+    def __init__(self, spec: ReprSpec):
+        super().__init__()
+        self.spec = spec
+
+    @classmethod
+    def from_config(cls, params: dict[str, Any], spec: ReprSpec | None = None, *,
+                    anchors: torch.Tensor | None = None, prefix: str = "model.head.params",
+                    file: str | None = None) -> "Head | Strict":
+        """Validate `params` and build the head for `spec`.
+
+        With `spec=None` it only validates (config checks before any model exists, e.g.
+        `gfexp.config.check_registry_names`): it returns the params model, and error keys are
+        relative to the params block (`stages`, not `model.head.params.stages`).
+        """
+        if spec is None:
+            return parse_params(cls.Params, params or {}, prefix="", file=file)
+        knobs = parse_params(cls.Params, params or {}, prefix=prefix, file=file).model_dump()
+        if cls.uses_anchors:
+            knobs["anchors"] = anchors
+        return cls(spec, **knobs)
+
+    @abstractmethod
+    def forward(self, repr: SceneRepr) -> PlannerOutput:
+        """Plan from the scene representation; `trajectory` is [B, 8, 3] (x, y, heading)."""
+
+    @abstractmethod
+    def loss(self, output: PlannerOutput, targets: Targets) -> dict[str, torch.Tensor]:
+        """Weighted loss terms, each a scalar tensor; the Planner sums them into "total"."""
+
+
+def status_encoder(dim: int) -> nn.Linear:
+    """Linear(8 -> dim) encoding of the ego status (TransFuser, REFERENCE §2.3)."""
+    return nn.Linear(STATUS_DIM, dim)

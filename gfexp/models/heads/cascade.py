@@ -1,0 +1,179 @@
+"""`cascade` head: anchor-based cascade planning (paper Sec. 3.3, Eqs. 6-7; REFERENCE §1.5-1.6).
+
+Per stage, for every anchor trajectory A [T, 2]:
+
+    F_query = Embedding(A) (+ ego status)                        Eq. 6
+    F_A = CrossAttn(F_query, tokens nearest to A's waypoints)     Eq. 6, "Gaussian spatial attention"
+    F_o = CrossAttn(F_A, all tokens)                              Eq. 7, "Gaussian cross attention"
+    tau = MLP(F_o) + A   (heading = tanh * pi), score = MLP(F_o)  Eq. 7
+    A <- tau for the next stage
+
+Tokens are the backend's (for the Gaussian backend: [f_exp; f_imp] at the Gaussian means), so the
+head runs on every backend. Loss: DiffusionDrive's, summed over stages: positive = anchor nearest to
+the ground truth, sigmoid focal on the K scores (weight 10), L1 on the positive's poses (weight 8),
+x 12. Inference: the candidate of the last stage with the highest score.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from pydantic import Field
+from torch import nn
+
+from gfexp.configbase import Strict
+from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM, POSE_INTERVAL_S, Targets
+from gfexp.errors import UserError
+from gfexp.models.heads.base import Head, TokenMemory, mlp, poses_from_raw, sine_embed, status_encoder
+from gfexp.models.losses import l1_loss, sigmoid_focal_loss
+from gfexp.models.repr import PlannerOutput, ReprSpec, SceneRepr
+from gfexp.registry import HEAD
+
+
+class CascadeHeadParams(Strict):
+    """`model.head.params.*` of the `cascade` head. UNVERIFIED knobs are labelled (REFERENCE §1.5, §6)."""
+
+    stages: int = Field(2, ge=1)  # paper: 2 (App. C sweeps 1/2/3)
+    num_anchors: int = Field(20, ge=1)  # paper: 20; only used when no anchor file is given
+    dim: int = 256  # UNVERIFIED: query width (= [f_exp; f_imp] at 128 + 128)
+    num_heads: int = 8  # UNVERIFIED
+    ffn_dim: int = 1024  # UNVERIFIED: FFN after the two attentions, and the hidden width of the MLPs
+    dropout: float = 0.0
+    top_m: int = Field(4, ge=1)  # UNVERIFIED: nearest tokens per waypoint (Euclidean distance)
+    status_injection: bool = True  # UNVERIFIED: ego status embedding added to each anchor query
+    detach_between_stages: bool = True  # UNVERIFIED: next stage's anchor is tau.detach() (as DD)
+    token_pos_embed: bool = True  # UNVERIFIED: sinusoidal BEV position added to the keys
+    focal_gamma: float = 2.0  # DD
+    focal_alpha: float = 0.25  # DD
+    cls_weight: float = 10.0  # DD trajectory_cls_weight
+    reg_weight: float = 8.0  # DD trajectory_reg_weight
+    trajectory_weight: float = 12.0  # DD trajectory_weight
+
+
+def default_anchors(k: int = 20) -> torch.Tensor:
+    """A deterministic fan of constant-speed, constant-yaw-rate trajectories, [k, 8, 2].
+
+    Stands in only where no dataset anchor file exists (parameter counts, unit tests); training
+    passes the dataset's K-means anchors.
+    """
+    yaw_rates = torch.tensor([0.0, -0.15, 0.15, -0.3, 0.3])
+    speeds = torch.linspace(1.0, 12.0, math.ceil(k / len(yaw_rates)))
+    t = torch.arange(1, NUM_FUTURE_POSES + 1, dtype=torch.float32) * POSE_INTERVAL_S
+    out = []
+    for v in speeds:
+        for w in yaw_rates:
+            if w == 0:
+                xy = torch.stack([v * t, torch.zeros_like(t)], -1)
+            else:
+                xy = torch.stack([v / w * torch.sin(w * t), v / w * (1 - torch.cos(w * t))], -1)
+            out.append(xy)
+    return torch.stack(out[:k])
+
+
+class CascadeStage(nn.Module):
+    """One refinement stage: Eq. 6 (spatial attention) then Eq. 7 (global attention, offsets)."""
+
+    def __init__(self, dim: int, num_heads: int, ffn_dim: int, top_m: int, dropout: float):
+        super().__init__()
+        self.top_m = top_m
+        # Embedding(A): sinusoidal waypoints (64 per coordinate), Linear-ReLU-LN-Linear (DD's anchor encoder).
+        self.embed = nn.Sequential(nn.Linear(NUM_FUTURE_POSES * 128, dim), nn.ReLU(inplace=True),
+                                   nn.LayerNorm(dim), nn.Linear(dim, dim))
+        self.spatial = nn.MultiheadAttention(dim, num_heads, dropout=dropout, batch_first=True)
+        self.cross = nn.MultiheadAttention(dim, num_heads, dropout=dropout, batch_first=True)
+        self.ffn = mlp(dim, ffn_dim, dim)
+        self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
+        self.reg = mlp(dim, ffn_dim, NUM_FUTURE_POSES * POSE_DIM)
+        self.cls = mlp(dim, dim, 1)
+
+    def gather_nearest(self, anchor: torch.Tensor, mem: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        """Tokens nearest to each waypoint: anchor [B, K, T, 2] -> [B * K, T * m, dim]."""
+        b, k, t, _ = anchor.shape
+        n = positions.shape[1]
+        dist = torch.cdist(anchor.reshape(b, k * t, 2).float(), positions.float())  # [B, K*T, N]
+        idx = dist.topk(min(self.top_m, n), dim=-1, largest=False).indices  # [B, K*T, m]
+        flat = (idx + torch.arange(b, device=idx.device)[:, None, None] * n).reshape(-1)
+        return mem.reshape(b * n, -1)[flat].reshape(b * k, -1, mem.shape[-1])
+
+    def forward(self, anchor: torch.Tensor, mem: torch.Tensor, positions: torch.Tensor,
+                status: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """anchor [B, K, T, 2], mem [B, N, dim], positions [B, N, 2], status [B, dim] or None ->
+        (candidates [B, K, T, 3], scores [B, K])."""
+        b, k = anchor.shape[:2]
+        q = self.embed(sine_embed(anchor, 64).flatten(-2).to(mem.dtype))  # [B, K, dim]
+        if status is not None:
+            q = q + status[:, None]
+        near = self.gather_nearest(anchor, mem, positions)  # Eq. 6: G_A, m*T tokens per anchor
+        f_a = self.spatial(q.reshape(b * k, 1, -1), near, near, need_weights=False)[0]
+        q = self.norms[0](q + f_a.reshape(b, k, -1))
+        f_o = self.cross(q, mem, mem, need_weights=False)[0]  # Eq. 7: attention over all tokens
+        q = self.norms[1](q + f_o)
+        q = self.norms[2](q + self.ffn(q))
+        raw = self.reg(q).view(b, k, NUM_FUTURE_POSES, POSE_DIM)
+        tau = poses_from_raw(raw, xy_offset=anchor.to(raw.dtype))  # Eq. 7: tau = MLP(F_o) + A
+        return tau, self.cls(q)[..., 0]
+
+
+@HEAD.register("cascade")
+class CascadeHead(Head):
+    """Cascade anchor refinement over the scene tokens (GaussianFusion's planning head)."""
+
+    Params = CascadeHeadParams
+    uses_anchors = True
+
+    def __init__(self, spec: ReprSpec, *, anchors: torch.Tensor | None = None, stages: int = 2,
+                 num_anchors: int = 20, dim: int = 256, num_heads: int = 8, ffn_dim: int = 1024,
+                 dropout: float = 0.0, top_m: int = 4, status_injection: bool = True,
+                 detach_between_stages: bool = True, token_pos_embed: bool = True,
+                 focal_gamma: float = 2.0, focal_alpha: float = 0.25, cls_weight: float = 10.0,
+                 reg_weight: float = 8.0, trajectory_weight: float = 12.0):
+        super().__init__(spec)
+        if top_m > spec.num_tokens:
+            raise UserError(f"top_m exceeds the backend's {spec.num_tokens} tokens",
+                            key="model.head.params.top_m", value=top_m)
+        anchors = default_anchors(num_anchors) if anchors is None else torch.as_tensor(anchors).float()
+        if anchors.ndim != 3 or anchors.shape[1:] != (NUM_FUTURE_POSES, 2):
+            raise UserError(f"anchors must be [K, {NUM_FUTURE_POSES}, 2]", key="anchors",
+                            value=tuple(anchors.shape))
+        self.register_buffer("anchors", anchors.clone())  # frozen: saved with the weights, never trained
+        self.detach_between_stages = detach_between_stages
+        self.focal = dict(gamma=focal_gamma, alpha=focal_alpha)
+        self.weights = dict(cls=cls_weight, reg=reg_weight, trajectory=trajectory_weight)
+        self.memory = TokenMemory(spec.dim, dim, pos_embed=token_pos_embed)
+        self.status = status_encoder(dim) if status_injection else None
+        self.stages = nn.ModuleList(CascadeStage(dim, num_heads, ffn_dim, top_m, dropout)
+                                    for _ in range(stages))
+
+    def forward(self, repr: SceneRepr) -> PlannerOutput:
+        mem = self.memory(repr)
+        status = self.status(repr.status.to(mem.dtype)) if self.status is not None else None
+        anchor = self.anchors.expand(mem.shape[0], -1, -1, -1)
+        stages = []
+        for stage in self.stages:
+            tau, score = stage(anchor, mem, repr.positions, status)
+            stages.append((tau, score))
+            anchor = tau[..., :2].detach() if self.detach_between_stages else tau[..., :2]
+        tau, score = stages[-1]
+        best = score.argmax(dim=-1)
+        traj = tau[torch.arange(tau.shape[0], device=tau.device), best]
+        return PlannerOutput(trajectory=traj, candidates=tau, scores=score, stages=stages)
+
+    def positive_mode(self, gt: torch.Tensor) -> torch.Tensor:
+        """Index of the anchor nearest to the ground truth by mean L2 over the poses; gt [B, T, 3] -> [B]."""
+        d = (gt[:, None, :, :2] - self.anchors[None].to(gt.dtype)).norm(dim=-1).mean(-1)  # [B, K]
+        return d.argmin(dim=-1)
+
+    def loss(self, output: PlannerOutput, targets: Targets) -> dict[str, torch.Tensor]:
+        gt = targets.trajectory.float()
+        pos = self.positive_mode(gt)
+        rows = torch.arange(gt.shape[0], device=gt.device)
+        onehot = F.one_hot(pos, self.anchors.shape[0]).float()
+        cls = reg = gt.new_zeros(())
+        for tau, score in output.stages:  # summed over stages (DD forward_train)
+            cls = cls + sigmoid_focal_loss(score.float(), onehot, **self.focal)
+            reg = reg + l1_loss(tau[rows, pos].float(), gt)
+        w = self.weights
+        return {"trajectory_cls": w["trajectory"] * w["cls"] * cls,
+                "trajectory_reg": w["trajectory"] * w["reg"] * reg}
