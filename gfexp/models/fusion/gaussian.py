@@ -94,8 +94,15 @@ class GaussianFusion(FusionBackend):
         self.anchor_means = nn.Parameter(torch.stack([x0 + (x1 - x0) * u[:, 0], y0 + (y1 - y0) * u[:, 1]], -1))
         self.anchor_scales = nn.Parameter(torch.logit(torch.rand(n, 2).clamp(0.05, 0.95)))
         self.anchor_rotations = nn.Parameter(torch.tensor([0.0, 1.0]).repeat(n, 1))
-        self.anchor_logits = nn.Parameter(torch.randn(n, self.num_classes))
-        self.anchor_opacity = nn.Parameter(torch.zeros(n))
+        # Semantics and opacity are replaced by the first refinement (Eq. 5) when the explicit
+        # branch runs, so they are learnable only without it (then they define the map alone);
+        # an unused parameter would also break DDP's gradient bookkeeping.
+        logits, opacity = torch.randn(n, self.num_classes), torch.zeros(n)
+        if p.explicit:
+            self.register_buffer("anchor_logits", logits)
+            self.register_buffer("anchor_opacity", opacity)
+        else:
+            self.anchor_logits, self.anchor_opacity = nn.Parameter(logits), nn.Parameter(opacity)
         self.f_exp = nn.Parameter(torch.randn(n, self.dim) * 0.02) if p.explicit else None
         self.f_imp = nn.Parameter(torch.randn(n, self.idim) * 0.02) if p.implicit else None
 
