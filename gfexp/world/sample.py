@@ -1,0 +1,176 @@
+"""One training sample from one scene record: `build_sample(record, preset) -> (Features, Targets)`.
+
+Everything is taken at `records.CURRENT_INDEX` (t = 0) and expressed in the current ego frame
+(rear axle on the ground, x forward, y left, z up):
+
+- camera [3, 3, H, W], lidar2img [3, 4, 4]: `camera.render_cameras` / `camera.lidar2img`;
+- lidar_bev [1, G, G]: `lidar.cast_lidar` points, `lidar.lidar_histogram`;
+- status [8]: command one-hot, body-frame velocity and acceleration from the expert log at t = 0;
+- trajectory [8, 3]: expert log at CURRENT_INDEX + 5 k, k = 1..8 (2 Hz over 4 s);
+- bev_semantic [Hb, Wb]: `raster.semantic_bev` (rows x 0..32 m, columns y -32..+32 m);
+- agents [30, 5], agents_mask [30]: vehicles with |x|, |y| <= 32 m, nearest first, zero-padded.
+
+Determinism: the only randomness is the LiDAR noise and dropout, drawn from
+`numpy.random.default_rng(seed)`; the same record and seed give byte-identical tensors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+import torch
+
+from gfexp.configbase import Strict
+from gfexp.data.contract import LIDAR_RANGE_M, NUM_FUTURE_POSES, Features, Preset, Targets, status_vector
+from gfexp.world.camera import CameraRig, render_cameras, rig_rays
+from gfexp.world.lidar import LidarConfig, cast_lidar, lidar_histogram
+from gfexp.world.raster import CLASS, EgoScene, bev_grid, semantic_bev, surface_texture
+from gfexp.world.records import (
+    CURRENT_INDEX, STEPS_PER_POSE, AgentType, Ego, SceneRecord, ego_to_world, poses_world_to_ego,
+    world_to_ego,
+)
+
+# Prism heights per agent type (m); boxes stand on the ground.
+BOX_HEIGHT_M = {AgentType.VEHICLE: 1.6, AgentType.PEDESTRIAN: 1.8, AgentType.STATIC: 1.0}
+# Semantic BEV class of each agent type.
+BOX_CLASS = {AgentType.STATIC: CLASS["static_object"], AgentType.VEHICLE: CLASS["vehicle"],
+             AgentType.PEDESTRIAN: CLASS["pedestrian"]}
+
+
+class SensorConfig(Strict):
+    """Sensor models of the synthetic world. Errors name keys relative to this block
+    (`lidar.dropout`, `cameras.views.0.hfov_deg`)."""
+
+    lidar: LidarConfig = LidarConfig()
+    cameras: CameraRig = CameraRig()
+
+
+def build_sample(record: SceneRecord, preset: Preset, *, sensors: SensorConfig | None = None,
+                 seed: int = 0) -> tuple[Features, Targets]:
+    """Features and targets of `record` at t = 0, at the sizes of `preset`.
+
+    Args:
+        record: the scene (world frame).
+        preset: image / grid sizes (`Preset.get("tiny")`, `Preset.get("paper")`).
+        sensors: sensor models; None takes the defaults.
+        seed: seeds the LiDAR noise and dropout.
+    """
+    sensors = sensors or SensorConfig()
+    rig = sensors.cameras
+    tex_grid = rig.texture_grid(preset.bev_cell_m / 2)
+    scene = ego_scene(record, window=_window(tex_grid))
+    texture = surface_texture(scene, tex_grid)
+    rgb, _ = render_cameras(texture, tex_grid, scene.boxes, scene.box_types, rig, tuple(preset.camera_hw))
+    lidar = sensors.lidar.resolved(preset)
+    points = cast_lidar(scene.boxes, lidar, np.random.default_rng(seed))
+    agents, mask = agent_targets(scene.boxes, scene.box_types, preset.num_agents)
+    feats = Features(
+        camera=torch.from_numpy(rgb),
+        lidar2img=torch.from_numpy(rig_rays(rig, tuple(preset.camera_hw), tex_grid).l2i.astype(np.float32)),
+        lidar_bev=torch.from_numpy(lidar_histogram(points, preset.lidar_grid)),
+        status=torch.from_numpy(status_feature(record)),
+        token=record.token,
+    )
+    targs = Targets(
+        trajectory=torch.from_numpy(trajectory_target(record)),
+        bev_semantic=torch.from_numpy(semantic_bev(scene, bev_grid(preset), BOX_CLASS)),
+        agents=torch.from_numpy(agents),
+        agents_mask=torch.from_numpy(mask),
+        token=record.token,
+    )
+    return feats, targs
+
+
+# ---- the scene around the ego -----------------------------------------------------------------
+
+
+def _window(grid) -> tuple[float, float, float, float]:
+    """Ego-frame rectangle (xmin, ymin, xmax, ymax) covering the texture and the BEV targets."""
+    xmax = grid.x0 + grid.shape[0] * grid.cell
+    ymax = grid.y0 + grid.shape[1] * grid.cell
+    r = LIDAR_RANGE_M
+    return min(grid.x0, -r), min(grid.y0, -r), max(xmax, r), max(ymax, r)
+
+
+def ego_scene(record: SceneRecord, window: tuple[float, float, float, float]) -> EgoScene:
+    """The record's map near the ego and its boxes at t = 0, in the ego frame.
+
+    Polygons are clipped (in the world frame) to the axis-aligned bounds of `window`, an ego-frame
+    rectangle (xmin, ymin, xmax, ymax), then moved into the ego frame; the rasterisers clip the rest.
+    """
+    pose = record.ego_pose
+    xmin, ymin, xmax, ymax = window
+    corners = ego_to_world(np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax]]), pose)
+    (wx0, wy0), (wx1, wy1) = corners.min(0), corners.max(0)
+    m = record.map
+
+    def near(geoms):
+        geoms = np.asarray(list(geoms), dtype=object)
+        if geoms.size == 0:
+            return []
+        clipped = shapely.clip_by_rect(geoms, wx0, wy0, wx1, wy1)
+        clipped = clipped[~shapely.is_empty(clipped)]
+        return list(shapely.transform(clipped, lambda xy: world_to_ego(xy, pose)))
+
+    centerlines, boundaries = [], []
+    for lane in m.lanes.values():
+        c = lane.centerline
+        if not ((c[:, 0] >= wx0 - lane.width) & (c[:, 0] <= wx1 + lane.width)
+                & (c[:, 1] >= wy0 - lane.width) & (c[:, 1] <= wy1 + lane.width)).any():
+            continue
+        e = world_to_ego(c, pose)
+        centerlines.append(e)
+        if not lane.in_intersection:
+            boundaries += [offset_polyline(e, lane.width / 2), offset_polyline(e, -lane.width / 2)]
+    boxes, types = current_boxes(record)
+    return EgoScene(drivable=near([m.drivable]), walkways=near(m.walkways), crosswalks=near(m.crosswalks),
+                    centerlines=centerlines, boundaries=boundaries, boxes=boxes, box_types=types)
+
+
+def offset_polyline(line: np.ndarray, dist: float) -> np.ndarray:
+    """The polyline [K, 2] shifted by `dist` to its left (negative: right), along vertex normals."""
+    seg = np.diff(line, axis=0)
+    seg /= np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-12)
+    tangent = np.concatenate([seg[:1], seg[:-1] + seg[1:], seg[-1:]])
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+    return line + dist * np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+
+
+def current_boxes(record: SceneRecord) -> tuple[np.ndarray, np.ndarray]:
+    """Agents present at t = 0 as ego-frame prisms [N, 6] and their types [N]."""
+    b = record.agent_boxes[:, CURRENT_INDEX]
+    ok = ~np.isnan(b).any(axis=1)
+    b, types = b[ok], np.asarray(record.agent_types)[ok].astype(np.int64)
+    out = np.empty((len(b), 6))
+    out[:, :3] = poses_world_to_ego(b[:, :3], record.ego_pose)
+    out[:, 3:5] = b[:, 3:5]
+    out[:, 5] = [BOX_HEIGHT_M[AgentType(int(t))] for t in types]
+    return out, types
+
+
+# ---- targets and the status feature -----------------------------------------------------------
+
+
+def agent_targets(boxes: np.ndarray, types: np.ndarray, slots: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest vehicles with |x|, |y| <= 32 m: (x, y, heading, length, width) [slots, 5] float32,
+    zero-padded, and the valid mask [slots] bool. Ties in distance keep record order."""
+    veh = boxes[(types == AgentType.VEHICLE) & (np.abs(boxes[:, 0]) <= LIDAR_RANGE_M)
+                & (np.abs(boxes[:, 1]) <= LIDAR_RANGE_M)]
+    veh = veh[np.argsort(np.hypot(veh[:, 0], veh[:, 1]), kind="stable")][:slots]
+    agents = np.zeros((slots, 5), dtype=np.float32)
+    agents[: len(veh)] = veh[:, :5]
+    mask = np.zeros(slots, dtype=bool)
+    mask[: len(veh)] = True
+    return agents, mask
+
+
+def trajectory_target(record: SceneRecord) -> np.ndarray:
+    """Expert poses [8, 3] float32 at 0.5 s steps over 4 s, current ego frame."""
+    idx = CURRENT_INDEX + STEPS_PER_POSE * np.arange(1, NUM_FUTURE_POSES + 1)
+    return poses_world_to_ego(record.ego_log[idx, :3], record.ego_pose).astype(np.float32)
+
+
+def status_feature(record: SceneRecord) -> np.ndarray:
+    """[8] float32: command one-hot, body-frame (vx, vy), (ax, ay) at t = 0."""
+    s = record.ego_log[CURRENT_INDEX]
+    return status_vector(record.command, s[[Ego.VX, Ego.VY]], s[[Ego.AX, Ego.AY]])
