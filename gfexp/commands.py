@@ -74,8 +74,11 @@ def main(args: argparse.Namespace) -> int:
         print_plan(sweep, store)
         return 0
     freeze(sweep, store)
-    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
-    results = engine.execute(sweep.runs, store)
+    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    try:
+        results = engine.execute(sweep.runs, store)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     store.rebuild_index()
     failed = [r for r in results if r.state == "failed"]
     for r in failed:

@@ -12,12 +12,13 @@ before launch, not an hour into training.
 
 from __future__ import annotations
 
+import inspect
 import typing
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, ValidationError
 
 from gfexp.configbase import Component, Strict
 from gfexp.data.config import DataConfig
@@ -25,20 +26,8 @@ from gfexp.errors import UserError
 from gfexp.eval.config import EvalConfig
 from gfexp.models.config import PlannerConfig
 from gfexp.registry import BACKBONE, DATASET, FUSION, HEAD, JOB, POSTPROC, Registry, import_plugins
-
-
-class TrainConfig(Strict):
-    """PROVISIONAL `train:` block, until `gfexp.train.TrainConfig` (teammate) lands; same fields."""
-
-    epochs: int = Field(1, ge=1)
-    batch_size: int = Field(4, ge=1)
-    lr: float = Field(1e-4, gt=0)
-    weight_decay: float = Field(0.0, ge=0)
-    warmup_epochs: int = Field(0, ge=0)
-    grad_clip: float | None = None
-    seed: int = 0
-    num_workers: int = Field(0, ge=0)  # loader processes; does not change results
-    max_steps_per_epoch: int | None = None
+# The train block is the training loop's own config; importing it brings torch in (~2 s).
+from gfexp.train import TrainConfig
 
 
 class ExperimentConfig(Strict):
@@ -53,6 +42,8 @@ class ExperimentConfig(Strict):
     train: TrainConfig = TrainConfig()
     eval: EvalConfig = EvalConfig()
 
+
+DEFAULTS: dict = ExperimentConfig().model_dump(mode="json")
 
 # Where each component block is looked up. `eval.postproc` and `data.source` are plain names.
 COMPONENT_KEYS: dict[str, Registry] = {
@@ -105,12 +96,28 @@ def load_experiment(src: str | Path | dict, *, file: str | None = None,
         raise UserError("must be a list of module names", file=file, key="imports", value=imports)
     import_plugins(imports, file=file)
     try:
-        cfg = ExperimentConfig.model_validate(src)
+        cfg = ExperimentConfig.model_validate(merge_defaults(DEFAULTS, src))
     except ValidationError as exc:
         raise user_error_from(exc, ExperimentConfig, file=file) from None
     if check_components:
         check_registry_names(cfg, file=file)
     return cfg
+
+
+def merge_defaults(defaults: Any, given: Any) -> Any:
+    """`given` laid over `defaults`, mapping by mapping, so a file states only its delta.
+
+    A component block that names another component does not inherit the default's params
+    (they belong to the default component).
+    """
+    if not (isinstance(defaults, dict) and isinstance(given, dict)):
+        return given
+    if {"name", "params"} <= defaults.keys() and given.get("name", defaults["name"]) != defaults["name"]:
+        return given
+    out = dict(defaults)
+    for key, value in given.items():
+        out[key] = merge_defaults(defaults[key], value) if key in defaults else value
+    return out
 
 
 def resolved_dict(cfg: ExperimentConfig) -> dict:
@@ -140,10 +147,22 @@ def check_registry_names(cfg: ExperimentConfig, *, file: str | None = None) -> N
 
 
 def check_params(entry: Any, params: dict, *, key: str, file: str | None) -> None:
-    """Let the component validate its own params (without building weights, if it can)."""
+    """Let the component validate its own params, without building weights where it can.
+
+    A component with a pydantic `Params` model (the convention of gfexp's backbones, backends and
+    heads) is checked against it; otherwise its `from_config(params)` is called when it takes the
+    params alone; otherwise only its name was checked.
+    """
+    params_model = getattr(entry, "Params", None)
+    if isinstance(params_model, type) and issubclass(params_model, BaseModel):
+        try:
+            params_model.model_validate(params or {})
+        except ValidationError as exc:
+            raise user_error_from(exc, params_model, file=file, prefix=key.split(".")) from None
+        return
     from_config = getattr(entry, "from_config", None)
-    if from_config is None:
-        return  # the component declares no params check; the name alone was validated
+    if from_config is None or not _takes_params_alone(from_config):
+        return
     try:
         from_config(params)
     except UserError as exc:
@@ -153,6 +172,16 @@ def check_params(entry: Any, params: dict, *, key: str, file: str | None) -> Non
         raise
     except ValidationError as exc:
         raise user_error_from(exc, None, file=file, prefix=key.split(".")) from None
+
+
+def _takes_params_alone(fn: Any) -> bool:
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return False
+    required = [p for p in sig.parameters.values() if p.default is p.empty
+                and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+    return len(required) == 1
 
 
 def _get_dotted(obj: Any, key: str) -> Any:
@@ -171,8 +200,8 @@ def user_error_from(exc: ValidationError, model: type[BaseModel] | None, *, file
     errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
     first = errors[0]
     loc = [str(p) for p in first["loc"]]
-    key = ".".join((prefix or []) + loc)
-    rest = "".join(f"\n  also: {'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors[1:])
+    key = dotted_key((prefix or []) + list(first["loc"]))
+    rest = "".join(f"\n  also: {dotted_key(e['loc'])}: {e['msg']}" for e in errors[1:])
     details = rest.lstrip("\n") or None
     if first["type"] == "extra_forbidden":
         allowed = _fields_at(model, loc[:-1]) if model else None
@@ -183,9 +212,19 @@ def user_error_from(exc: ValidationError, model: type[BaseModel] | None, *, file
                      details=details)
 
 
+def dotted_key(loc) -> str:
+    """('metrics', 0, 'goal') -> 'metrics[0].goal'."""
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
 def _model_at(model: type[BaseModel], loc: list[str]) -> type[BaseModel] | None:
     """The pydantic model class reached by following field names in `loc`, or None."""
     for part in loc:
+        if isinstance(part, int) or str(part).isdigit():
+            continue  # a list index: the element's model is the list's item model
         field = model.model_fields.get(part)
         if field is None:
             return None

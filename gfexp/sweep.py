@@ -183,7 +183,9 @@ def _load_base(spec: SweepSpec, file: str | None) -> dict:
     imports = list(dict.fromkeys(list(spec.imports) + list(base.get("imports", []))))
     if imports:
         base["imports"] = imports
-    return base
+    # Overrides apply on the fully-defaulted base, so `model.fusion.params.x` lands beside the
+    # default fusion name instead of replacing the whole block.
+    return resolved_dict(load_experiment(base, file=file, check_components=False))
 
 
 # ---- axes --------------------------------------------------------------------------------------

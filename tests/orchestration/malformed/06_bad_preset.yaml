@@ -1,0 +1,3 @@
+# expect: key 'data.preset'
+# expect: allowed: tiny, paper
+base: {data: {preset: huge}}

@@ -1,0 +1,3 @@
+# expect: key 'train.epochs'
+# expect: valid integer
+grid: {train.epochs: [1, many]}

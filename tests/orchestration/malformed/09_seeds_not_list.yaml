@@ -1,0 +1,2 @@
+# expect: key 'seeds'
+seeds: 3

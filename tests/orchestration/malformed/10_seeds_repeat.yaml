@@ -1,0 +1,2 @@
+# expect: key 'seeds': seeds repeat
+seeds: [0, 1, 0]

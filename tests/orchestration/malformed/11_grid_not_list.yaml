@@ -1,0 +1,3 @@
+# expect: key 'grid.train.lr'
+# expect: valid list
+grid: {train.lr: 0.1}

@@ -1,0 +1,2 @@
+# expect: key 'grid.train.lr': needs at least one value
+grid: {train.lr: []}

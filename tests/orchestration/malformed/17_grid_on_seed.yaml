@@ -1,0 +1,2 @@
+# expect: key 'grid.seed'
+grid: {seed: [0, 1]}

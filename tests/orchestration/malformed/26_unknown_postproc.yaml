@@ -1,0 +1,2 @@
+# expect: key 'eval.postproc': unknown postproc
+base: {eval: {postproc: smoooth}}

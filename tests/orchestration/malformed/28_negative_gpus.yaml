@@ -1,0 +1,2 @@
+# expect: key 'resources.gpus'
+resources: {gpus: -1}

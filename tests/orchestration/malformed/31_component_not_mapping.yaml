@@ -1,0 +1,3 @@
+# expect: key 'model.fusion'
+# expect: valid dictionary
+base: {model: {fusion: gaussian}}

@@ -1,0 +1,80 @@
+"""Tiny jobs for the orchestration tests, registered through the public plugin mechanism: sweeps
+name this module in `imports:` (the tests put this folder on PYTHONPATH)."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+from gfexp.registry import JOB
+
+
+def _ledger(run_dir: Path, event: str) -> None:
+    """Append `<run id> <event>` to the file named by GFEXP_TEST_LEDGER (one line, one write)."""
+    path = os.environ.get("GFEXP_TEST_LEDGER")
+    if path:
+        with open(path, "a") as f:
+            f.write(f"{Path(run_dir).name} {event}\n")
+
+
+def _toy(fn):
+    fn.uses_components = False  # these jobs build no model
+    return fn
+
+
+@JOB.register("echo")
+@_toy
+def echo(cfg, run_dir: Path) -> dict[str, float]:
+    """A deterministic score from the config: lr * 1000 + seed / 10 + epochs."""
+    _ledger(run_dir, "done")
+    return {"score": cfg.train.lr * 1000 + cfg.seed / 10 + cfg.train.epochs, "seed": cfg.seed,
+            "params_m": 1.5}
+
+
+@JOB.register("sleep")
+@_toy
+def sleep(cfg, run_dir: Path) -> dict[str, float]:
+    """Sleep GFEXP_TEST_SLEEP_S seconds (default 0.3), then echo."""
+    _ledger(run_dir, "start")
+    time.sleep(float(os.environ.get("GFEXP_TEST_SLEEP_S", "0.3")))
+    return echo(cfg, run_dir)
+
+
+@JOB.register("raise")
+@_toy
+def raise_(cfg, run_dir: Path) -> dict[str, float]:
+    raise RuntimeError(f"planned failure of seed {cfg.seed}")
+
+
+@JOB.register("nan")
+@_toy
+def nan(cfg, run_dir: Path) -> dict[str, float]:
+    return {"score": math.nan}
+
+
+@JOB.register("gpu_slot")
+@_toy
+def gpu_slot(cfg, run_dir: Path) -> dict[str, float]:
+    """Report how many GPUs the run was given (CUDA_VISIBLE_DEVICES)."""
+    visible = os.environ.get("CUDA_VISIBLE_DEVICES", "")
+    return {"gpus": len([g for g in visible.split(",") if g])}
+
+
+@JOB.register("planner_forward")
+def planner_forward(cfg, run_dir: Path) -> dict[str, float]:
+    """Build the configured Planner (untrained) and run it on one random tiny-preset sample."""
+    import torch
+
+    from gfexp.data.contract import Preset, collate, random_sample
+    from gfexp.models.planner import build_planner
+
+    preset = Preset.get(cfg.data.preset)
+    torch.manual_seed(cfg.seed)
+    planner = build_planner(cfg.model, preset).eval()
+    feats, _ = collate([random_sample(preset, seed=cfg.seed)])
+    with torch.no_grad():
+        out = planner(feats)
+    return {"tokens": planner.spec().num_tokens, "trajectory_abs_mean": out.trajectory.abs().mean().item(),
+            "params": sum(p.numel() for p in planner.parameters())}

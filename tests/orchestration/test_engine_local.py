@@ -1,0 +1,118 @@
+"""The local engine: failures are recorded and do not stop the sweep; reruns skip done runs, retry
+failed ones and run only what a widened grid added; kill -9 and two concurrent sweeps never make a
+run happen twice."""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from gfexp.cli import main as cli
+from gfexp.store import Store
+from gfexp.sweep import load_sweep
+
+TOY = {"imports": ["orch_jobs"], "base": {"job": "echo", "train": {"epochs": 1}}}
+
+
+def _states(store: Store, sweep) -> dict[str, str]:
+    return {r.axes.get("variant", r.id): store.state(r.id) for r in sweep.runs}
+
+
+def test_failures_are_recorded_and_the_sweep_goes_on(write_sweep, tmp_path):
+    path = write_sweep({**TOY, "variants": {
+        "ok": {"train.lr": 0.002}, "raises": {"job": "raise"}, "nan": {"job": "nan"},
+        "ok2": {"train.lr": 0.003}}, "engine": {"jobs": 2}})
+    assert cli(["run", str(path), "--no-table"]) == 1
+    sweep, store = load_sweep(path), Store(tmp_path / "store")
+    assert _states(store, sweep) == {"ok": "done", "raises": "failed", "nan": "failed", "ok2": "done"}
+    by_variant = {r.axes["variant"]: r.id for r in sweep.runs}
+    raised = store.status(by_variant["raises"])
+    assert raised["error"] == "RuntimeError: planned failure of seed 0"
+    assert "Traceback" in raised["traceback"] and "raise RuntimeError" in raised["traceback"]
+    assert store.status(by_variant["nan"])["error"] == "FloatingPointError: metric 'score' is nan"
+    assert store.metrics(by_variant["nan"]) is None  # a NaN run leaves no metrics behind
+    ok = store.metrics(by_variant["ok"])
+    assert ok["score"] == 0.002 * 1000 + 0 + 1  # echo: lr * 1000 + seed / 10 + epochs
+    run_dir = store.run_dir(by_variant["ok"])
+    for name in ("config.yaml", "status.json", "metrics.json", "env.json", "log.txt"):
+        assert (run_dir / name).is_file(), name
+    env = json.loads((run_dir / "env.json").read_text())
+    assert env["versions"]["gfexp"] and env["device"] == "cpu" and "python" in env
+    assert store.query("SELECT count(*) FROM runs WHERE state = 'done'") == [(2,)]
+
+
+def test_a_run_past_its_timeout_is_killed_and_recorded(write_sweep, tmp_path, monkeypatch):
+    monkeypatch.setenv("GFEXP_TEST_SLEEP_S", "120")
+    path = write_sweep({**TOY, "base": {"job": "sleep"}})
+    start = time.monotonic()
+    assert cli(["run", str(path), "--timeout-s", "2"]) == 1
+    assert time.monotonic() - start < 60  # it did not wait for the 120 s sleep
+    status = Store(tmp_path / "store").status(load_sweep(path).runs[0].id)
+    assert (status["state"], status["error"]) == ("failed", "timed out after 2 s")
+
+
+def test_rerun_skips_done_retries_failed_and_runs_only_what_a_wider_grid_adds(
+        write_sweep, tmp_path, ledger):
+    spec = {**TOY, "grid": {"train.lr": [0.001]}, "variants": {"ok": {}, "bad": {"job": "raise"}}}
+    path = write_sweep(spec)
+    assert cli(["run", str(path)]) == 1
+    assert len(ledger()) == 1  # the echo run; the raising one writes nothing
+    assert cli(["run", str(path)]) == 1
+    assert len(ledger()) == 1  # done run skipped
+    store = Store(tmp_path / "store")
+    bad = next(r for r in load_sweep(path).runs if r.axes["variant"] == "bad")
+    assert store.status(bad.id)["attempts"] == 2  # failed run retried
+    path = write_sweep({**spec, "grid": {"train.lr": [0.001, 0.002]}, "variants": {"ok": {}}})
+    assert cli(["run", str(path)]) == 0
+    lines = ledger()
+    assert len(lines) == 2 and lines[0][0] != lines[1][0]  # only the new run ran
+    frozen = json.loads((tmp_path / "store" / "sweeps" / "sweep.json").read_text())
+    assert [r["axes"]["train.lr"] for r in frozen["runs"]] == ["0.001", "0.002"]
+
+
+def _sweep_process(path, env=None) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "gfexp.cli", "run", str(path), "--no-table"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+
+
+def _done_count(store: Store) -> int:
+    return sum(e.state == "done" for e in store.scan())
+
+
+def test_kill_9_mid_sweep_then_rerun_does_every_run_exactly_once(write_sweep, tmp_path, ledger,
+                                                                 monkeypatch):
+    monkeypatch.setenv("GFEXP_TEST_SLEEP_S", "0.6")
+    path = write_sweep({**TOY, "base": {"job": "sleep"}, "grid": {"train.lr": [0.001, 0.002, 0.003]},
+                        "seeds": [0, 1], "engine": {"jobs": 2}})
+    store = Store(tmp_path / "store")
+    proc = _sweep_process(path)
+    deadline = time.monotonic() + 60
+    while _done_count(store) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    first_done = _done_count(store)
+    assert 2 <= first_done < 6
+    time.sleep(0.3)  # the runs it started die with it (PDEATHSIG); give the kernel a moment
+    assert cli(["run", str(path), "--no-table"]) == 0
+    assert _done_count(store) == 6
+    done = collections.Counter(run for run, event in ledger() if event == "done")
+    assert sorted(done.values()) == [1] * 6  # every run finished exactly once
+
+
+def test_two_concurrent_sweeps_on_one_store_never_run_a_run_twice(write_sweep, tmp_path, ledger,
+                                                                  monkeypatch):
+    monkeypatch.setenv("GFEXP_TEST_SLEEP_S", "0.3")
+    path = write_sweep({**TOY, "base": {"job": "sleep"}, "grid": {"train.lr": [0.001, 0.002]},
+                        "seeds": [0, 1, 2], "engine": {"jobs": 2}})
+    procs = [_sweep_process(path, env=dict(os.environ)) for _ in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    assert _done_count(Store(tmp_path / "store")) == 6
+    starts = collections.Counter(run for run, event in ledger() if event == "start")
+    assert sorted(starts.values()) == [1] * 6  # no run started twice, by either process
