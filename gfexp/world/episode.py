@@ -1,0 +1,249 @@
+"""One simulated episode: the open-loop expert among traffic, cut into `SceneRecord`s.
+
+A scenario generator (scenarios.py) returns a `Setup` (map, route, expert, traffic, pedestrians,
+static objects, light states); `simulate` runs it at 10 Hz and `cut_records` slices the trace into
+tokens 0.5 s apart, each with NUM_STEPS states around its own t = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+
+from gfexp.data.contract import COMMANDS
+from gfexp.world.expert import Expert
+from gfexp.world.records import (
+    CURRENT_INDEX, NUM_STEPS, STEPS_PER_POSE, AgentType, Ego, MapRecord, SceneRecord, wrap_angle,
+)
+from gfexp.world.traffic import DS, Discs, Path, Pedestrians, Vehicles, box_discs
+
+COMMAND_TURN_RAD = 0.5  # route heading change ahead beyond which the command is left / right
+
+
+@dataclass
+class Setup:
+    """Everything a scenario places in the world at simulation step 0."""
+
+    kind: str
+    seed: int
+    map: MapRecord
+    route: tuple[int, ...]
+    expert: Expert
+    vehicles: Vehicles
+    pedestrians: Pedestrians
+    statics: np.ndarray  # [S, 5] boxes of parked cars and static objects
+    static_types: np.ndarray  # [S] AgentType
+    lights: np.ndarray  # [L, n_steps] int8
+    meta: dict = field(default_factory=dict)  # keys ending in "_step" are simulation steps
+
+    @property
+    def num_agents(self) -> int:
+        return len(self.vehicles) + len(self.pedestrians) + len(self.statics)
+
+    def agent_types(self) -> np.ndarray:
+        return np.concatenate([np.full(len(self.vehicles), AgentType.VEHICLE),
+                               np.full(len(self.pedestrians), AgentType.PEDESTRIAN),
+                               self.static_types]).astype(np.int64)
+
+
+@dataclass
+class Trace:
+    ego: np.ndarray  # [T, EGO_STATE_DIM]
+    boxes: np.ndarray  # [A, T, 5]
+    velocity: np.ndarray  # [A, T, 2]
+    ego_s: np.ndarray  # [T] route arc length of the ego's rear axle
+
+
+def agent_boxes(setup: Setup) -> tuple[np.ndarray, np.ndarray]:
+    """Current boxes [A, 5] and velocities [A, 2] of all non-ego agents (NaN once gone)."""
+    boxes = np.concatenate([setup.vehicles.boxes(), setup.pedestrians.boxes(), setup.statics])
+    vel = np.concatenate([setup.vehicles.velocity(), setup.pedestrians.velocity(),
+                          np.zeros((len(setup.statics), 2))])
+    return boxes, vel
+
+
+def static_discs(setup: Setup) -> Discs:
+    """Discs of the static agents that stand on a lane (parked cars on shoulders never block one)."""
+    boxes = setup.statics
+    if len(boxes):
+        lanes = shapely.union_all([lane.polygon() for lane in setup.map.lanes.values()]).buffer(0.6)
+        on = shapely.contains_xy(lanes, boxes[:, 0], boxes[:, 1])
+    else:
+        on = np.zeros(0, bool)
+    d = box_discs(boxes[on], np.zeros((int(on.sum()), 2)))
+    d.owner = np.nonzero(on)[0][d.owner] if len(d.owner) else d.owner
+    d.centre = boxes[:, :2].copy() if len(boxes) else np.zeros((0, 2))
+    return d
+
+
+def traffic_step(setup: Setup, step: int, ego_discs: Discs, ego_box: np.ndarray, ego_vel: np.ndarray,
+                 veh_discs: Discs | None = None, ped_discs: Discs | None = None,
+                 static: Discs | None = None) -> None:
+    """Advance vehicles and pedestrians by one step; they react to the ego's discs."""
+    veh, peds = setup.vehicles, setup.pedestrians
+    static = static if static is not None else static_discs(setup)
+    veh_discs = veh_discs if veh_discs is not None else veh.discs()
+    ped_discs = ped_discs if ped_discs is not None else peds.discs()
+    discs = Discs.concat([veh_discs, ego_discs, ped_discs, static])
+    lights = setup.lights[:, min(step, setup.lights.shape[1] - 1)]
+    boxes = np.concatenate([veh.boxes(), ego_box])
+    vel = np.concatenate([veh.velocity(), ego_vel])
+    veh.step(discs, 0, lights)
+    live = np.isfinite(boxes[:, 0])
+    peds.step(step, boxes[live], vel[live])
+
+
+def simulate(setup: Setup, n_steps: int) -> Trace:
+    """Run the expert and the traffic for n_steps states (step 0 is the setup itself)."""
+    ex = setup.expert
+    boxes = np.full((setup.num_agents, n_steps, 5), np.nan)
+    vel = np.full((setup.num_agents, n_steps, 2), np.nan)
+    ego_s = np.zeros(n_steps)
+    ego_v, ego_a = np.zeros(n_steps), np.zeros(n_steps)
+    static = static_discs(setup)
+    for t in range(n_steps):
+        boxes[:, t], vel[:, t] = agent_boxes(setup)
+        ego_s[t], ego_v[t], ego_a[t] = ex.s, ex.v, ex.a
+        if t == n_steps - 1:
+            break
+        lights = setup.lights[:, min(t, setup.lights.shape[1] - 1)]
+        h = ex.params.horizons
+        vd, pd = setup.vehicles.discs(h), setup.pedestrians.discs(h)
+        seen = Discs.concat([vd, pd, static])
+        st = ex.state()
+        ego_vel = np.array([[ex.v * np.cos(st[Ego.HEADING]), ex.v * np.sin(st[Ego.HEADING])]])
+        ego_discs, ego_box = ex.discs((0.5, 1.0)), ex.box()
+        ex.step(seen, lights, setup.vehicles)
+        traffic_step(setup, t, ego_discs, ego_box, ego_vel, vd.head(), pd.head(), static)
+    from gfexp.world.expert import states_on_path
+
+    ego = states_on_path(ex.path, ego_s, ego_v, ego_a)
+    ego[:, Ego.HEADING] = wrap_angle(ego[:, Ego.HEADING])
+    boxes[..., 2] = wrap_angle(boxes[..., 2])
+    return Trace(ego, boxes, vel, ego_s)
+
+
+def driving_command(path: Path, s: float, v: float) -> int:
+    """COMMANDS index from the route's heading change over the distance driven in the horizon (+10 m)."""
+    d = float(np.clip(v * 4.0 + 10.0, 20.0, 60.0))
+    h = np.interp([s / DS, (s + d) / DS], np.arange(len(path.heading)), path.heading)
+    turn = h[1] - h[0]
+    if turn > COMMAND_TURN_RAD:
+        return COMMANDS.index("left")
+    if turn < -COMMAND_TURN_RAD:
+        return COMMANDS.index("right")
+    return COMMANDS.index("straight")
+
+
+def token_of(kind: str, seed: int, i: int) -> str:
+    return f"{kind}-{seed:06d}-{i}"
+
+
+def cut_records(setup: Setup, trace: Trace, samples: int) -> list[SceneRecord]:
+    """Slice the trace into `samples` records 0.5 s apart (token i has t = 0 at step 15 + 5 i)."""
+    out = []
+    types = setup.agent_types()
+    ids = np.arange(1, setup.num_agents + 1, dtype=np.int64)
+    for i in range(samples):
+        a = i * STEPS_PER_POSE
+        window = slice(a, a + NUM_STEPS)
+        now = a + CURRENT_INDEX
+        s_now = float(trace.ego_s[now])
+        meta = {k: (v - a if k.endswith("_step") and isinstance(v, int) else v) for k, v in setup.meta.items()}
+        out.append(SceneRecord(
+            token=token_of(setup.kind, setup.seed, i), scenario=setup.kind, seed=setup.seed, map=setup.map,
+            agent_ids=ids, agent_types=types, agent_boxes=np.ascontiguousarray(trace.boxes[:, window]),
+            agent_velocity=np.ascontiguousarray(trace.velocity[:, window]),
+            light_states=np.ascontiguousarray(setup.lights[:, window]),
+            ego_log=np.ascontiguousarray(trace.ego[window]), route=tuple(int(x) for x in setup.route),
+            command=driving_command(setup.expert.path, s_now, float(trace.ego[now, Ego.VX])),
+            prev_token=token_of(setup.kind, setup.seed, i - 1) if i else None, meta=meta,
+        ))
+    return out
+
+
+
+# ---- placing agents -----------------------------------------------------------------------------
+
+
+class Placer:
+    """Collects the agents a scenario places, then assembles the `Setup`."""
+
+    def __init__(self, m: MapRecord, rng: np.random.Generator):
+        self.map, self.rng = m, rng
+        self._veh: list[tuple[Path, float, float, float, float, float]] = []
+        self._peds: list[tuple[Path, float, float, int, float, bool]] = []
+        self._statics: list[tuple[np.ndarray, int]] = []
+
+    def vehicle(self, path: Path, s: float, v: float, v0: float | None = None) -> int:
+        """Add an IDM vehicle at centre arc length s; returns its index among vehicles."""
+        length, width = self.rng.uniform(4.2, 4.9), self.rng.uniform(1.8, 2.0)
+        self._veh.append((path, float(s), float(v), float(v0 if v0 is not None else v), length, width))
+        return len(self._veh) - 1
+
+    def stream(self, path: Path, s_from: float, s_to: float, v: float, per_100m: float,
+               clear: list[tuple[float, float]] = ()) -> list[int]:
+        """Vehicles along a path at random spacing (at least a safe IDM gap), avoiding `clear` ranges."""
+        out, s = [], s_from + self.rng.uniform(0, 20)
+        if per_100m <= 0:
+            return out
+        while s < min(s_to, path.length - 10):
+            if not any(a <= s <= b for a, b in clear):
+                out.append(self.vehicle(path, s, v * self.rng.uniform(0.85, 1.0)))
+            s += max(v * 1.6 + 9.0, 100.0 / per_100m * self.rng.uniform(0.6, 1.4))
+        return out
+
+    def pedestrian(self, pts: np.ndarray, s: float = 0.0, speed: float = 1.3, start_step: int = 0,
+                   kerb: float = np.inf, waits: bool = True) -> int:
+        self._peds.append((Path.from_points(pts), float(s), float(speed), int(start_step), float(kerb), waits))
+        return len(self._peds) - 1
+
+    def walkers(self, sidewalks: list[np.ndarray], per_100m: float) -> None:
+        """Pedestrians strolling along walkway centre lines, either way."""
+        for line in sidewalks:
+            length = float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
+            for _ in range(self.rng.poisson(per_100m * length / 100.0)):
+                pts = line if self.rng.random() < 0.5 else line[::-1]
+                self.pedestrian(pts, s=self.rng.uniform(0, max(length - 20, 1)),
+                                speed=self.rng.uniform(0.9, 1.6))
+
+    def static(self, box, agent_type: int = AgentType.STATIC) -> None:
+        self._statics.append((np.asarray(box, np.float64), int(agent_type)))
+
+    def parked(self, lines: list[np.ndarray], per_100m: float, keep_out=lambda xy: False) -> None:
+        """Parked cars (VEHICLE, standing still) along parking lines [K, 3], at least 7 m apart."""
+        for line in lines:
+            s = self.rng.uniform(0, 15)
+            step = 100.0 / per_100m if per_100m > 0 else np.inf
+            while s < len(line) - 5:
+                p = line[int(s)]
+                if not keep_out(p[:2]):
+                    self.static([p[0], p[1], p[2], self.rng.uniform(4.2, 4.8), 1.9], AgentType.VEHICLE)
+                s += max(7.0, step * self.rng.uniform(0.5, 1.5))
+
+    def setup(self, kind: str, seed: int, route_path: Path, ego_s: float, ego_v: float, lights: np.ndarray,
+              meta: dict, v0: float, conflicts: bool = True) -> Setup:
+        from gfexp.world.expert import find_conflicts
+        from gfexp.world.traffic import stop_positions
+
+        m = self.map
+        paths = [v[0] for v in self._veh]
+        vehicles = Vehicles(paths=paths, s=np.array([v[1] for v in self._veh]), v=np.array([v[2] for v in self._veh]),
+                            v0=np.array([v[3] for v in self._veh]), length=np.array([v[4] for v in self._veh]),
+                            width=np.array([v[5] for v in self._veh]),
+                            stops=[stop_positions(p, m.lights, m) for p in paths])
+        peds = Pedestrians(paths=[p[0] for p in self._peds], s=np.array([p[1] for p in self._peds]),
+                           speed=np.array([p[2] for p in self._peds]),
+                           start_step=np.array([p[3] for p in self._peds], np.int64),
+                           kerb=np.array([p[4] for p in self._peds]),
+                           waits=np.array([p[5] for p in self._peds], bool))
+        statics = np.array([b for b, _ in self._statics]).reshape(-1, 5)
+        types = np.array([t for _, t in self._statics], np.int64)
+        expert = Expert(path=route_path, s=ego_s, v=ego_v, stops=stop_positions(route_path, m.lights, m), v0=v0)
+        if conflicts:
+            expert.conflicts = find_conflicts(route_path, vehicles)
+        lanes = [int(x) for x in route_path.lane if x >= 0]
+        route = tuple(x for i, x in enumerate(lanes) if i == 0 or x != lanes[i - 1])
+        return Setup(kind, seed, m, route, expert, vehicles, peds, statics, types, lights, meta)

@@ -1,0 +1,190 @@
+"""The expert ego driver: follows its route path with a comfortable, safe speed profile.
+
+Longitudinal decisions, each an IDM acceleration, the minimum taken (traffic.py):
+  * corridor leaders, *including agents predicted 0.5 s and 1 s ahead along their paths* (cut-ins
+    and pedestrians stepping out are seen before they arrive);
+  * stop lines of red lights, and of yellow ones when the stop is comfortable;
+  * giving way: for every traffic vehicle whose path crosses or joins the route (a *conflict*),
+    the expert holds before the conflict unless it clears the conflict with a time margin;
+  * the speed the route's curvature allows ahead.
+The result is jerk-limited (NAVSIM comfort bounds, REFERENCE.md 3.2) except when a hard stop is
+needed. The rear axle stays on the route path (lane changes are smooth blends, `traffic.lane_change`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gfexp.world.records import EGO_STATE_DIM, PACIFICA, Ego, MapRecord, ego_box
+from gfexp.world.traffic import (
+    DS, DT, Corridors, Discs, IDMParams, Path, Vehicles, box_discs, corridor_accel, must_stop, stop_accel,
+)
+
+FRONT_M = PACIFICA.rear_axle_to_center + PACIFICA.length / 2  # rear axle to front bumper
+REAR_M = PACIFICA.length / 2 - PACIFICA.rear_axle_to_center  # rear axle to rear bumper
+
+
+@dataclass(frozen=True)
+class ExpertParams:
+    idm: IDMParams = IDMParams(a_max=1.2, b=2.0, headway=1.6, s0=3.0, lat_accel=2.2, yaw_rate=0.6,
+                               margin=0.5)
+    jerk: float = 2.5  # |da/dt| bound in normal driving, m/s^3 (NAVSIM lon-jerk bound 4.13)
+    emergency_decel: float = 3.5  # a command below -this may use `emergency_jerk`
+    emergency_jerk: float = 30.0
+    stop_margin: float = 1.0  # front bumper stops this far before a stop line, m
+    yield_margin: float = 2.0  # s of clearance the expert keeps before a priority vehicle arrives
+    merge_headway: float = 1.5  # s behind which a vehicle on the target lane must arrive after the ego
+    horizons: tuple[float, ...] = (0.5, 1.0)  # prediction times for corridor checks, s
+
+
+@dataclass
+class Conflict:
+    """Where traffic vehicle `j`'s path crosses (or joins) the route."""
+
+    j: int
+    s_ego: float  # route arc length of the conflict (rear-axle frame of the route path)
+    s_other: float  # vehicle j's arc length of the conflict
+    merge: bool  # paths join with similar headings (a merge) instead of crossing
+
+
+def find_conflicts(route: Path, vehicles: Vehicles, clearance: float = 2.6) -> list[Conflict]:
+    """Conflicts between the route and each vehicle path that the vehicle is not already on."""
+    out = []
+    r = route.xy[::2]
+    for j, q in enumerate(vehicles.paths):
+        qq = q.xy[::2]
+        d2 = ((r[:, None] - qq[None]) ** 2).sum(-1)
+        close = d2 < clearance ** 2
+        if not close.any():
+            continue
+        kj = int(vehicles.s[j] / DS / 2)
+        if close[:, max(kj - 3, 0): kj + 4].any():  # already on (or beside) the route: a leader/follower
+            continue
+        ie, iq = np.nonzero(close)
+        later = iq >= kj
+        if not later.any():
+            continue
+        ie, iq = ie[later], iq[later]
+        first = np.argmin(iq)
+        se, sq = ie[first] * 2 * DS, iq[first] * 2 * DS
+        dh = np.angle(np.exp(1j * (route.heading[int(se / DS)] - q.heading[int(sq / DS)])))
+        out.append(Conflict(j, float(se), float(sq), bool(abs(dh) < 0.5)))
+    return out
+
+
+@dataclass
+class Expert:
+    """Expert state on its route path: rear-axle arc length s, speed v, acceleration a."""
+
+    path: Path
+    s: float
+    v: float
+    stops: list[tuple[float, int]]  # (stop line arc length, light id) on the route
+    conflicts: list[Conflict] = field(default_factory=list)
+    params: ExpertParams = field(default_factory=ExpertParams)
+    v0: float = 13.9
+    a: float = 0.0
+    corridors: Corridors = None
+    log: list[tuple[float, float, float]] = field(default_factory=list)  # (s, v, a) per step
+    _state: tuple | None = None
+
+    def __post_init__(self):
+        self.corridors = Corridors.of([self.path], self.params.idm)
+
+    # ---- state -------------------------------------------------------------------------------
+
+    def state(self) -> np.ndarray:
+        key = (self.s, self.v, self.a)
+        if self._state is None or self._state[0] != key:
+            self._state = (key, states_on_path(self.path, np.array([self.s]), np.array([self.v]),
+                                               np.array([self.a]))[0])
+        return self._state[1]
+
+    def box(self) -> np.ndarray:
+        return ego_box(self.state()[None])
+
+    def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
+        """The ego as discs, now and predicted along its path (traffic reacts to where it goes)."""
+        st = self.state()
+        vel = np.array([[self.v * np.cos(st[2]), self.v * np.sin(st[2])]])
+        future = [ego_box(states_on_path(self.path, np.array([self.s + self.v * t]), np.zeros(1),
+                                         np.zeros(1)))[:, :3] for t in horizons]
+        return box_discs(self.box(), vel, future)
+
+    # ---- decisions ---------------------------------------------------------------------------
+
+    def step(self, discs: Discs, lights: np.ndarray, vehicles: Vehicles) -> None:
+        """Advance DT given every other agent's discs, this step's light states and the traffic."""
+        p = self.params
+        front = self.s + FRONT_M
+        centre = self.s + PACIFICA.rear_axle_to_center
+        acc = float(corridor_accel(self.corridors, np.zeros(1, np.int64), np.array([centre]),
+                                   np.array([self.v]), np.array([self.v0]), np.array([PACIFICA.length]),
+                                   np.array([PACIFICA.width]), np.array([-1]), discs, p.idm)[0])
+        for s_stop, light in self.stops:
+            dist = s_stop - front - p.stop_margin
+            if dist > -p.stop_margin and must_stop(lights[light], self.v, dist, p.idm):
+                acc = min(acc, float(stop_accel(self.v, self.v0, max(dist, 0.1), p.idm)))
+        hold = self._hold_distance(vehicles, lights)
+        if hold is not None:
+            acc = min(acc, float(stop_accel(self.v, self.v0, max(hold, 0.1), p.idm)))
+        self._integrate(acc)
+
+    def _integrate(self, acc: float) -> None:
+        p = self.params
+        jerk = p.emergency_jerk if acc < -p.emergency_decel else p.jerk
+        a = float(np.clip(acc, self.a - jerk * DT, self.a + jerk * DT))
+        a = float(np.clip(a, -p.idm.b_max, p.idm.a_max))
+        v_new = max(self.v + a * DT, 0.0)
+        self.s += 0.5 * (self.v + v_new) * DT
+        self.v, self.a = v_new, (v_new - self.v) / DT
+        self.log.append((self.s, self.v, self.a))
+
+    def _hold_distance(self, vehicles: Vehicles, lights: np.ndarray) -> float | None:
+        """Distance (front bumper) to the nearest hold point of a conflict the expert must yield at."""
+        p, best = self.params, None
+        front = self.s + FRONT_M
+        for c in self.conflicts:
+            j = c.j
+            if not vehicles.active[j]:
+                continue
+            wj, lj = vehicles.width[j], vehicles.length[j]
+            tail = vehicles.s[j] - lj / 2
+            if tail > c.s_other + wj:  # it has passed the conflict
+                continue
+            if any(s < c.s_other and s > vehicles.s[j] and must_stop(lights[light], vehicles.v[j],
+                                                                     s - vehicles.s[j] - lj / 2, vehicles.params)
+                   for s, light in vehicles.stops[j]):
+                continue  # it will stop at its red light before reaching us
+            hold = c.s_ego - wj / 2 - 1.5 - front
+            if hold < -0.5:  # committed: already past the hold point
+                continue
+            t_j = max(c.s_other - (vehicles.s[j] + lj / 2), 0.0) / max(vehicles.v[j], 0.5)
+            if c.merge:
+                need = _time_to(hold + 1.5 + wj / 2, self.v, p.idm.a_max) + p.merge_headway
+            else:
+                need = _time_to(hold + 1.5 + wj + PACIFICA.length + 1.0, self.v, p.idm.a_max) + p.yield_margin
+            if t_j < need:
+                best = hold if best is None else min(best, hold)
+        return best
+
+
+def _time_to(d: float, v: float, a: float) -> float:
+    """Time to cover d metres from speed v accelerating at a (no speed limit)."""
+    d = max(d, 0.0)
+    return (-v + np.sqrt(v * v + 2 * a * d)) / a
+
+
+def states_on_path(path: Path, s: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Ego states [T, EGO_STATE_DIM] with the rear axle at arc lengths s on the path."""
+    pose = path.pose(s)
+    kappa = np.interp(s / DS, np.arange(len(path.curvature)), path.curvature)
+    out = np.zeros((len(s), EGO_STATE_DIM))
+    out[:, Ego.X], out[:, Ego.Y], out[:, Ego.HEADING] = pose[:, 0], pose[:, 1], pose[:, 2]
+    out[:, Ego.VX], out[:, Ego.AX] = v, a
+    out[:, Ego.AY] = v * v * kappa
+    out[:, Ego.YAW_RATE] = v * kappa
+    out[:, Ego.STEER] = np.arctan(PACIFICA.wheel_base * kappa)
+    return out
