@@ -76,6 +76,11 @@ class ReferenceConfig(Strict):
     idm_accel_max: float = 1.5  # m/s^2
     idm_decel_max: float = 3.0  # m/s^2
     idm_exponent: float = 4.0
+    # gfexp choice: our maps give turns the road's speed limit, so without a curvature cap the
+    # reference takes every turn at full speed; PDM-Closed relies on the map's lower limits there.
+    curve_lat_accel: float | None = 3.0  # m/s^2; None disables the cap
+    curve_lookahead_m: float = 30.0
+    curve_smoothing_m: float = 5.0
     # gfexp choice: an agent blocks the reference when its box reaches this close to the
     # (offset) centreline, measured laterally beyond the ego's half width.
     corridor_margin: float = 0.3  # m

@@ -105,10 +105,15 @@ class SceneGeometry:
         return len(self.lane_ids)
 
 
-def build_geometry(record: SceneRecord, cfg: ScorerConfig) -> SceneGeometry:
-    """Precompute the map and agent geometry of one scene."""
+def build_geometry(record: SceneRecord, cfg: ScorerConfig, reach: float = np.inf) -> SceneGeometry:
+    """Precompute the map and agent geometry of one scene.
+
+    Args:
+        reach: metres around the current ego position that any simulated box can reach; lanes
+            entirely beyond it are left out (they cannot be touched), which keeps big maps cheap.
+    """
     lanes = record.map.lanes
-    ids = sorted(lanes)
+    ids = sorted(lid for lid in lanes if _within(lanes[lid].centerline, record.ego_pose[:2], reach))
     index = {lid: i for i, lid in enumerate(ids)}
     polys = [lanes[i].polygon() for i in ids]
     for g in polys + [record.map.drivable] + list(record.map.intersections):
@@ -133,6 +138,13 @@ def build_geometry(record: SceneRecord, cfg: ScorerConfig) -> SceneGeometry:
         agent_boxes=boxes, agent_velocity=record.agent_velocity[:, steps], agent_valid=valid,
         agent_ignored=_initially_overlapping(record, boxes[:, 0], valid[:, 0]),
     )
+
+
+def _within(line: np.ndarray, centre: np.ndarray, reach: float) -> bool:
+    """Whether the bounding box of `line` comes within `reach` (+ a lane width) of `centre`."""
+    lo, hi = line.min(0) - centre, line.max(0) - centre
+    gap = np.maximum(np.maximum(lo, -hi), 0.0)  # per-axis distance from centre to the box
+    return bool(np.hypot(*gap) <= reach + 5.0)
 
 
 def _roadblock(record: SceneRecord) -> set[int]:

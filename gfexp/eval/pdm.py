@@ -198,6 +198,13 @@ def _with_ep(m: dict, cfg: ScorerConfig) -> tuple[dict, int]:
     return m, ref
 
 
+def _reach(record: SceneRecord, plan: np.ndarray) -> float:
+    """Metres from the ego that the planner, the human or a proposal can reach in the horizon."""
+    v0 = float(np.hypot(*record.ego_log[CURRENT_INDEX, 3:5]))
+    extent = max(np.abs(plan[:, :2]).max(), np.abs(human_plan(record)[:, :2]).max(), v0 * 4.0 + 12.0)
+    return float(extent) + 10.0  # box size and tracker overshoot
+
+
 @dataclass
 class SceneSim:
     """One scene's simulated rows [2 + Q, 41, 9] and their metrics (EC not yet set)."""
@@ -211,7 +218,7 @@ class SceneSim:
 def simulate_scenes(records: Sequence[SceneRecord], plans: np.ndarray, cfg: ScorerConfig,
                     ref_cfg: ReferenceConfig) -> list[SceneSim]:
     """Simulate the planner, the human and the proposals of many scenes in one tracker call."""
-    geos = [build_geometry(r, cfg) for r in records]
+    geos = [build_geometry(r, cfg, reach=_reach(r, p)) for r, p in zip(records, plans)]
     proposals = reference_proposals(geos, ref_cfg, dt=cfg.dt, horizon_steps=cfg.horizon_steps)
     batch = [np.concatenate([p[None], human_plan(r)[None], q]) for r, p, q in zip(records, plans, proposals)]
     sizes = [len(b) for b in batch]

@@ -43,9 +43,27 @@ class PathFrame:
         s, lat, _ = self.path.project(xy)
         return s.reshape(shape), lat.reshape(shape), self.path.heading_at(s).reshape(shape)
 
-    def speed_limit(self, s: float, fallback: float) -> float:
-        v = float(np.interp(s, self.path.s, self.speed))
-        return v if np.isfinite(v) and v > 0 else fallback
+    def desired_speed(self, cfg: ReferenceConfig) -> np.ndarray:
+        """[K] speed at each path vertex: the speed limit, capped by the curvature ahead.
+
+        The cap sqrt(a_lat / |kappa|) takes the tightest curvature within `curve_lookahead_m`
+        (curvature smoothed over `curve_smoothing_m`, so lane-change joins do not read as kinks).
+        """
+        p = self.path
+        limit = np.where(np.isfinite(self.speed) & (self.speed > 0), self.speed, cfg.fallback_speed)
+        if cfg.curve_lat_accel is None or len(p.seg_len) < 2:
+            return limit
+        h = np.unwrap(np.arctan2(p.tangent[:, 1], p.tangent[:, 0]))
+        kappa = np.abs(np.gradient(h, p.s[:-1])) if len(h) > 1 else np.zeros_like(h)
+        step = max(float(np.mean(p.seg_len)), 1e-3)
+        w = max(int(round(cfg.curve_smoothing_m / step)), 1)
+        kappa = np.convolve(kappa, np.ones(w) / w, mode="same")
+        cap = np.sqrt(cfg.curve_lat_accel / np.maximum(kappa, 1e-6))
+        cap = np.r_[cap, cap[-1]]  # per vertex
+        ahead = max(int(round(cfg.curve_lookahead_m / step)), 1)
+        padded = np.r_[cap, np.full(ahead, cap[-1])]
+        cap_ahead = np.lib.stride_tricks.sliding_window_view(padded, ahead + 1)[: len(cap)].min(-1)
+        return np.minimum(limit, cap_ahead)
 
 
 def _obstacles(geo: SceneGeometry, frame: PathFrame, offsets: np.ndarray, cfg: ReferenceConfig,
@@ -95,12 +113,13 @@ def _red_stop_lines(geo: SceneGeometry, frame: PathFrame, steps: int) -> np.ndar
     return np.stack(out, -1) if out else np.full((steps + 1, 0), np.inf)
 
 
-def idm_rollout(s0: np.ndarray, v0: np.ndarray, target: np.ndarray, rear: np.ndarray, vel: np.ndarray,
+def idm_rollout(s0: np.ndarray, v0: np.ndarray, target, rear: np.ndarray, vel: np.ndarray,
                 cfg: ReferenceConfig, dt: float) -> np.ndarray:
     """Arc length [Q, T] of each proposal's rear axle under IDM (Treiber et al.).
 
     Args:
-        s0, v0, target: [Q] start arc length, start speed, desired speed.
+        s0, v0: [Q] start arc length and speed.
+        target: callable, arc lengths [Q] -> desired speeds [Q].
         rear: [Q, T, B] blocker rear edges along the path (inf: no blocker); vel [Q, T, B] their speeds.
     """
     Q, T = rear.shape[:2]
@@ -119,12 +138,27 @@ def idm_rollout(s0: np.ndarray, v0: np.ndarray, target: np.ndarray, rear: np.nda
         dv = np.where(has_lead, v - vel[q, t, lead], 0.0)
         s_star = np.maximum(cfg.idm_min_gap + v * cfg.idm_headway + v * dv / sqrt_ab, 0.0)
         interaction = np.where(has_lead, (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
-        free = 1 - (v / np.maximum(target, 0.1)) ** cfg.idm_exponent
+        free = 1 - (v / np.maximum(target(s), 0.1)) ** cfg.idm_exponent
         acc = np.clip(cfg.idm_accel_max * (free - interaction), -cfg.idm_decel_max, cfg.idm_accel_max)
         v = np.maximum(v + acc * dt, 0.0)
         s = s + v * dt
         out[:, t + 1] = s
     return out
+
+
+def _speed_lookup(frames: list[PathFrame], grids: list[np.ndarray], fractions: np.ndarray):
+    """target(s [Q]) -> fraction x desired speed at s on each proposal's own path (Q = 15 per scene)."""
+    per = len(fractions) // max(len(frames), 1)
+    flat = np.concatenate(grids)
+    start = np.repeat(np.cumsum([0] + [len(g) for g in grids[:-1]]), per)
+    n = np.repeat([len(g) for g in grids], per)
+    spacing = np.repeat([max(f.path.length / max(len(g) - 1, 1), 1e-6) for f, g in zip(frames, grids)], per)
+
+    def target(s: np.ndarray) -> np.ndarray:
+        i = np.clip(np.round(s / spacing).astype(int), 0, n - 1)
+        return fractions * flat[start + i]
+
+    return target
 
 
 def _pad_cat(arrays: list[np.ndarray], fill: float) -> np.ndarray:
@@ -144,21 +178,21 @@ def reference_proposals(geos: list[SceneGeometry], cfg: ReferenceConfig, *, dt: 
     fr, off = np.meshgrid(np.asarray(cfg.speed_fractions), np.asarray(cfg.lateral_offsets), indexing="ij")
     fr, off = fr.ravel(), off.ravel()
     Q = len(fr)
-    frames, s0, v0, target, rears, vels = [], [], [], [], [], []
+    frames, s0, v0, rears, vels, grids = [], [], [], [], [], []
     for geo in geos:
         frame = PathFrame(geo.path, geo.path_speed)
         ego = geo.record.ego_log[CURRENT_INDEX]
-        start = float(frame.project(ego[None, :2])[0][0])
         frames.append(frame)
-        s0.append(np.full(Q, start))
+        s0.append(np.full(Q, float(frame.project(ego[None, :2])[0][0])))
         v0.append(np.full(Q, np.hypot(ego[Ego.VX], ego[Ego.VY])))
-        target.append(fr * frame.speed_limit(start, cfg.fallback_speed))
+        grids.append(frame.desired_speed(cfg))
         rear, vel = _obstacles(geo, frame, off, cfg, horizon_steps)
         rears.append(rear)
         vels.append(vel)
     if not geos:
         return []
-    s = idm_rollout(np.concatenate(s0), np.concatenate(v0), np.concatenate(target),
+    target = _speed_lookup(frames, grids, np.tile(fr, len(geos)))
+    s = idm_rollout(np.concatenate(s0), np.concatenate(v0), target,
                     _pad_cat(rears, np.inf), _pad_cat(vels, 0.0), cfg, dt)
     idx = np.arange(STEPS_PER_POSE, horizon_steps + 1, STEPS_PER_POSE)
     offsets = np.broadcast_to(off[:, None], (Q, len(idx)))
