@@ -151,31 +151,37 @@ def fill_boxes(out: np.ndarray, grid: Grid, boxes: np.ndarray, value: int) -> No
 # ---- polylines --------------------------------------------------------------------------------
 
 
-def line_segments(lines: list[np.ndarray], max_len: float) -> tuple[np.ndarray, np.ndarray]:
-    """Segments (start [S, 2], end [S, 2]) of polylines, each split into pieces <= `max_len`."""
+def segments(lines: list[np.ndarray]) -> np.ndarray:
+    """The segments [S, 2, 2] (start, end) of polylines [K, 2]."""
     if not lines:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    p = np.concatenate([ln[:-1] for ln in lines])
-    q = np.concatenate([ln[1:] for ln in lines])
+        return np.zeros((0, 2, 2))
+    return np.concatenate([np.stack([ln[:-1], ln[1:]], axis=1) for ln in lines])
+
+
+def split_segments(seg: np.ndarray, max_len: float) -> tuple[np.ndarray, np.ndarray]:
+    """Segments [S, 2, 2] cut into pieces no longer than `max_len`: (start [S', 2], end [S', 2])."""
+    p, q = seg[:, 0], seg[:, 1]
     pieces = np.maximum(np.ceil(np.linalg.norm(q - p, axis=1) / max_len), 1).astype(np.int64)
-    seg, k = expand_ranges(np.zeros_like(pieces), pieces)
-    f0 = (k / pieces[seg])[:, None]
-    f1 = ((k + 1) / pieces[seg])[:, None]
-    d = q[seg] - p[seg]
-    return p[seg] + f0 * d, p[seg] + f1 * d
+    if (pieces == 1).all():
+        return p, q
+    k_seg, k = expand_ranges(np.zeros_like(pieces), pieces)
+    f0 = (k / pieces[k_seg])[:, None]
+    f1 = ((k + 1) / pieces[k_seg])[:, None]
+    d = q[k_seg] - p[k_seg]
+    return p[k_seg] + f0 * d, p[k_seg] + f1 * d
 
 
-def polyline_mask(grid: Grid, lines: list[np.ndarray], half_width: float) -> np.ndarray:
-    """Cells [nx, ny] whose centre lies within `half_width` of any polyline [K, 2] in `lines`.
+def polyline_mask(grid: Grid, seg: np.ndarray, half_width: float) -> np.ndarray:
+    """Cells [nx, ny] whose centre lies within `half_width` of any segment [S, 2, 2] (`segments`).
 
     The half width is raised to half a cell, so that a line drawn on a coarse grid stays connected.
     """
     nx, ny = grid.shape
     mask = np.zeros((nx, ny), dtype=bool)
     r = max(half_width, grid.cell / 2)
-    p, q = line_segments([ln for ln in lines if len(ln) >= 2], max_len=4 * grid.cell)
-    if len(p) == 0:
+    if len(seg) == 0:
         return mask
+    p, q = split_segments(seg, max_len=4 * grid.cell)
     lo, hi = np.minimum(p, q) - r, np.maximum(p, q) + r
     i0 = np.clip(np.ceil((lo[:, 0] - grid.x0) / grid.cell - 0.5), 0, nx).astype(np.int64)
     i1 = np.clip(np.floor((hi[:, 0] - grid.x0) / grid.cell - 0.5) + 1, 0, nx).astype(np.int64)
@@ -199,8 +205,8 @@ class EgoScene:
 
     Attributes:
         drivable, walkways, crosswalks: polygons clipped to the region of interest.
-        centerlines: lane centrelines [K, 2] (lanes and intersection connectors).
-        boundaries: lane edges [K, 2] of lanes outside intersections (painted lane markings).
+        centerlines: segments [S, 2, 2] of lane centrelines (lanes and intersection connectors).
+        boundaries: segments [S, 2, 2] of lane edges outside intersections (painted markings).
         boxes: [N, 6] (x, y, heading, length, width, height) box centres.
         box_types: [N] AgentType.
     """
@@ -208,8 +214,8 @@ class EgoScene:
     drivable: list[BaseGeometry]
     walkways: list[BaseGeometry]
     crosswalks: list[BaseGeometry]
-    centerlines: list[np.ndarray]
-    boundaries: list[np.ndarray]
+    centerlines: np.ndarray
+    boundaries: np.ndarray
     boxes: np.ndarray
     box_types: np.ndarray
 

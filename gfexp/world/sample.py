@@ -112,28 +112,57 @@ def ego_scene(record: SceneRecord, window: tuple[float, float, float, float]) ->
         clipped = clipped[~shapely.is_empty(clipped)]
         return list(shapely.transform(clipped, lambda xy: world_to_ego(xy, pose)))
 
-    centerlines, boundaries = [], []
-    for lane in m.lanes.values():
-        c = lane.centerline
-        if not ((c[:, 0] >= wx0 - lane.width) & (c[:, 0] <= wx1 + lane.width)
-                & (c[:, 1] >= wy0 - lane.width) & (c[:, 1] <= wy1 + lane.width)).any():
-            continue
-        e = world_to_ego(c, pose)
-        centerlines.append(e)
-        if not lane.in_intersection:
-            boundaries += [offset_polyline(e, lane.width / 2), offset_polyline(e, -lane.width / 2)]
+    centerlines, boundaries = lane_lines(list(m.lanes.values()), pose, (wx0, wy0, wx1, wy1))
     boxes, types = current_boxes(record)
     return EgoScene(drivable=near([m.drivable]), walkways=near(m.walkways), crosswalks=near(m.crosswalks),
                     centerlines=centerlines, boundaries=boundaries, boxes=boxes, box_types=types)
 
 
+def lane_lines(lanes: list, pose: np.ndarray, bounds: tuple[float, float, float, float]
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Ego-frame segments [S, 2, 2] of the centrelines of lanes with a point within `bounds`
+    (world frame, widened by the lane width), and of the left and right edges of those outside
+    intersections (lane markings). One vectorised pass over all lanes' concatenated points.
+    """
+    if not lanes:
+        return np.zeros((0, 2, 2)), np.zeros((0, 2, 2))
+    sizes = np.array([len(ln.centerline) for ln in lanes])
+    starts = np.cumsum(sizes) - sizes
+    pts = np.concatenate([ln.centerline for ln in lanes])
+    pad = np.repeat([ln.width for ln in lanes], sizes)
+    x0, y0, x1, y1 = bounds
+    inside = (pts[:, 0] >= x0 - pad) & (pts[:, 0] <= x1 + pad) & (pts[:, 1] >= y0 - pad) & (pts[:, 1] <= y1 + pad)
+    keep = np.add.reduceat(inside, starts) > 0
+    marked = keep & ~np.array([ln.in_intersection for ln in lanes])
+    lane = np.repeat(np.arange(len(lanes)), sizes)
+    same = lane[1:] == lane[:-1]  # point k -> k + 1 is a segment of one lane
+    ego = world_to_ego(pts, pose)
+    left = ego + (pad / 2)[:, None] * vertex_normals(ego, starts)
+    right = 2 * ego - left
+
+    def segs(p: np.ndarray, which: np.ndarray) -> np.ndarray:
+        use = same & which[lane[:-1]]
+        return np.stack([p[:-1][use], p[1:][use]], axis=1)
+
+    return segs(ego, keep), np.concatenate([segs(left, marked), segs(right, marked)])
+
+
+def vertex_normals(points: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Unit left normals [K, 2] at the vertices of polylines concatenated in `points` [K, 2], the
+    polylines starting at indices `starts`: the mean direction of the segments at each vertex."""
+    seg = np.diff(points, axis=0)
+    seg /= np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-12)
+    seg[starts[1:] - 1] = 0.0  # the jump from one polyline to the next is no segment
+    tangent = np.zeros_like(points)
+    tangent[:-1] += seg
+    tangent[1:] += seg
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+    return np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+
+
 def offset_polyline(line: np.ndarray, dist: float) -> np.ndarray:
     """The polyline [K, 2] shifted by `dist` to its left (negative: right), along vertex normals."""
-    seg = np.diff(line, axis=0)
-    seg /= np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-12)
-    tangent = np.concatenate([seg[:1], seg[:-1] + seg[1:], seg[-1:]])
-    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
-    return line + dist * np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    return line + dist * vertex_normals(line, np.array([0]))
 
 
 def current_boxes(record: SceneRecord) -> tuple[np.ndarray, np.ndarray]:

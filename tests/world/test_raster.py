@@ -3,8 +3,8 @@ import shapely
 
 from gfexp.data.contract import Preset
 from gfexp.world.raster import (
-    CLASS, EgoScene, Grid, bev_grid, expand_rects, polygon_edges, polyline_mask, semantic_bev,
-    winding_mask,
+    CLASS, EgoScene, Grid, bev_grid, expand_rects, polygon_edges, polyline_mask, segments,
+    semantic_bev, winding_mask,
 )
 from gfexp.world.records import AgentType
 from gfexp.world.sample import BOX_CLASS
@@ -13,7 +13,7 @@ PAPER = Preset.get("paper")
 
 
 def _scene(**kw) -> EgoScene:
-    base = dict(drivable=[], walkways=[], crosswalks=[], centerlines=[], boundaries=[],
+    base = dict(drivable=[], walkways=[], crosswalks=[], centerlines=segments([]), boundaries=segments([]),
                 boxes=np.zeros((0, 6)), box_types=np.zeros(0, np.int64))
     base.update(kw)
     return EgoScene(**base)
@@ -38,7 +38,7 @@ def test_polygon_fill_matches_shapely_on_cell_centres_with_holes_and_overlaps():
 def test_polyline_mask_is_the_distance_band_around_the_line():
     grid = Grid(0.0, -32.0, 0.25, (128, 256))
     lines = [np.array([[0.0, -10.0], [30.0, 20.0]]), np.array([[5.0, 5.0], [5.0, 25.0], [30.0, 25.0]])]
-    got = polyline_mask(grid, lines, half_width=0.3)
+    got = polyline_mask(grid, segments(lines), half_width=0.3)
     x, y = _centres(grid)
     want = shapely.distance(shapely.MultiLineString(lines), shapely.points(x, y)) <= 0.3
     np.testing.assert_array_equal(got, want)
@@ -46,7 +46,7 @@ def test_polyline_mask_is_the_distance_band_around_the_line():
 
 def test_thin_lines_stay_connected_on_coarse_grids():
     grid = Grid(0.0, -32.0, 1.0, (32, 64))
-    got = polyline_mask(grid, [np.array([[0.0, 0.3], [32.0, 0.3]])], half_width=0.25)
+    got = polyline_mask(grid, segments([np.array([[0.0, 0.3], [32.0, 0.3]])]), half_width=0.25)
     assert got[:, 32].all() and got.sum() == 32  # one cell per row, never a gap
 
 
@@ -83,7 +83,7 @@ def test_painting_order_later_classes_over_earlier():
                       [10.0, 0.5, 0.0, 0.6, 0.6, 1.8],   # pedestrian over that vehicle
                       [20.0, 0.0, 0.0, 1.0, 1.0, 1.0]])  # static object over the centreline
     types = np.array([AgentType.VEHICLE, AgentType.PEDESTRIAN, AgentType.STATIC])
-    sem = semantic_bev(_scene(drivable=[road], walkways=[shapely.box(0, 4, 32, 8)], centerlines=[line],
+    sem = semantic_bev(_scene(drivable=[road], walkways=[shapely.box(0, 4, 32, 8)], centerlines=segments([line]),
                               boxes=boxes, box_types=types), grid, BOX_CLASS)
     i, j = int(10 / 0.25), int(32 / 0.25)  # the cell just left of the centreline at x = 10
     assert sem[i - 6, j] == CLASS["vehicle"]  # x = 8.5: vehicle over road and centreline
