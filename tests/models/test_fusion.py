@@ -13,7 +13,7 @@ from gfexp.registry import FUSION
 
 TINY = Preset.get("tiny")
 
-TINY_PARAMS = {
+TINY_PARAMS = {  # as gfexp.models.fusion.TINY_PARAMS, with dropout off so the loss test is deterministic
     "flatten": dict(img_anchors=(2, 8), lidar_anchors=(4, 4), dim=32, bev_channels=16,
                     embd_pdrop=0.0, attn_pdrop=0.0, resid_pdrop=0.0),
     "bev": dict(dim=32, bev_size=16, num_layers=1, num_convs=1, token_stride=2, num_heads=4),
@@ -110,6 +110,15 @@ class TestConformance:
             opt.step()
             losses.append(loss.item())
         assert losses[-1] < 0.5 * losses[0], losses
+
+    def test_flop_counter_runs_under_no_grad(self, name):
+        """The eval FLOP count runs the backend under no_grad inside FlopCounterMode."""
+        from torch.utils.flop_counter import FlopCounterMode
+
+        fusion, ib, lb = build(name)
+        with torch.no_grad(), FlopCounterMode(display=False) as counter:
+            fusion(batch(1), ib, lb)
+        assert counter.get_total_flops() > 0
 
     def test_unknown_param_names_the_key(self, name):
         fusion, ib, lb = build(name)

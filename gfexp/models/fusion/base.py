@@ -194,3 +194,12 @@ def feature_size(n: int, stride: int) -> int:
     while stride > 1:
         n, stride = -(-n // 2), stride // 2
     return n
+
+
+def per_sample(t: torch.Tensor, b: int) -> torch.Tensor:
+    """A learned tensor [...] repeated for a batch -> [b, ...].
+
+    A copy, not `expand`: a view of a parameter taken under `torch.no_grad()` still reports
+    requires_grad=True without a grad_fn, which breaks torch's module tracker (FlopCounterMode).
+    """
+    return t.unsqueeze(0).repeat(b, *([1] * t.dim()))

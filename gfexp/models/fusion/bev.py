@@ -29,7 +29,7 @@ from torch import nn
 from gfexp.configbase import Strict
 from gfexp.data.contract import LIDAR_RANGE_M, Preset
 from gfexp.models.backbones import Backbone, BackboneSpec, BasicBlock
-from gfexp.models.fusion.base import FFN, FusionBackend, Neck, PosEmbed, bev_cell_centres, require
+from gfexp.models.fusion.base import FFN, FusionBackend, Neck, PosEmbed, bev_cell_centres, per_sample, require
 from gfexp.models.ops.deform_attn import MSDeformAttn, MultiViewDeformAttn, flatten_levels, lift_pillars
 from gfexp.models.repr import ReprSpec, SceneRepr
 from gfexp.registry import FUSION
@@ -128,7 +128,7 @@ class BEVFusion(FusionBackend):
         ctx = self._context(feats, img, lidar)
         centres = self.centres.expand(b, -1, -1)
         e = self.pos(centres)
-        q = self.queries.expand(b, -1, -1)
+        q = per_sample(self.queries, b)
         for layer in self.layers:
             q = layer(q, e, centres, ctx)
         grid = self.convs(q.transpose(1, 2).reshape(b, self.p.dim, s, s))

@@ -26,8 +26,8 @@ from torch import nn
 from gfexp.configbase import Strict
 from gfexp.data.contract import LIDAR_RANGE_M, NUM_BEV_CLASSES, Preset
 from gfexp.models.backbones import Backbone, BackboneSpec
-from gfexp.models.fusion.base import FusionBackend, Neck, PosEmbed, bev_cell_centres, image_pos_embed, require, \
-    sine_embed
+from gfexp.models.fusion.base import FusionBackend, Neck, PosEmbed, bev_cell_centres, image_pos_embed, per_sample, \
+    require, sine_embed
 from gfexp.models.fusion.gaussian_blocks import ExplicitBranch, ImplicitBranch, Refine, SensorContext, \
     decode_gaussians
 from gfexp.models.ops.deform_attn import flatten_levels
@@ -167,8 +167,8 @@ class GaussianFusion(FusionBackend):
         b = lidar[0].shape[0]
         ctx = self._context(feats, img, lidar)
         g = self._initial(b)
-        f_exp = self.f_exp.expand(b, -1, -1) if self.p.explicit else None
-        f_imp = self.f_imp.expand(b, -1, -1) if self.p.implicit else None
+        f_exp = per_sample(self.f_exp, b) if self.p.explicit else None
+        f_imp = per_sample(self.f_imp, b) if self.p.implicit else None
         history = [g]
         for i in range(self.p.num_blocks):
             if self.p.explicit:
@@ -185,7 +185,7 @@ class GaussianFusion(FusionBackend):
     def _initial(self, b: int) -> GaussianSet:
         g = decode_gaussians(self.anchor_means, self.anchor_scales, self.anchor_rotations, self.anchor_logits,
                              self.anchor_opacity, self.p.scale_range)
-        return GaussianSet(*(t.expand(b, *t.shape) for t in (g.means, g.scales, g.rotations, g.logits, g.opacity)))
+        return GaussianSet(*(per_sample(t, b) for t in (g.means, g.scales, g.rotations, g.logits, g.opacity)))
 
     def _context(self, feats: Any, img: list[torch.Tensor], lidar: list[torch.Tensor]) -> SensorContext:
         """Flatten the sensor features once for all blocks."""
