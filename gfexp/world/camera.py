@@ -54,7 +54,7 @@ class CameraView(Strict):
     pitch_deg: float = 0.0  # > 0 tilts the optical axis down
     x_m: float = 1.5  # UNVERIFIED: roof-front mount, ahead of the rear axle
     y_m: float = 0.0
-    z_m: float = 1.6  # UNVERIFIED: height above the ground
+    z_m: float = 1.8  # UNVERIFIED: height above the ground (above car roofs, so their tops show)
     hfov_deg: float = 70.0  # UNVERIFIED: horizontal field of view
 
 

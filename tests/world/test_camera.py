@@ -56,7 +56,7 @@ def test_box_face_points_land_on_pixels_drawn_with_that_face():
 def test_ground_points_land_on_pixels_of_their_surface_class():
     rgb, depth = _render(np.zeros((0, 6)), [])
     cases = [(F0, [6.0, 0.0, 0.0], "road"), (F0, [8.5, -1.0, 0.0], "marking"), (F0, [10.0, 4.0, 0.0], "walkway"),
-             (F0, [12.0, -6.0, 0.0], "offroad"), (L0, [3.0, 4.0, 0.0], "walkway"), (R0, [6.0, -3.0, 0.0], "offroad"), (F0, [20.0, 1.0, 0.0], "road")]
+             (F0, [12.0, -6.0, 0.0], "offroad"), (L0, [3.5, 5.0, 0.0], "walkway"), (R0, [6.0, -3.0, 0.0], "offroad"), (F0, [20.0, 1.0, 0.0], "road")]
     for view, point, surface in cases:
         r, c, d = _pixel(view, point)
         assert depth[view, r, c] == pytest.approx(d, rel=0.05)  # pixel centre vs the point: < 1/2 px
@@ -97,12 +97,13 @@ def test_lidar2img_maps_to_pixels_with_depth():
     l2i = lidar2img(RIG, HW)
     assert l2i.shape == (3, 4, 4)
     # A point on f0's optical axis lands at the image centre; one on l0's axis at its centre too.
-    np.testing.assert_allclose(project(np.array([[11.5, 0.0, 1.6]]), l2i[F0])[0], [80.0, 48.0, 10.0])
+    z = RIG.views[F0].z_m
+    np.testing.assert_allclose(project(np.array([[11.5, 0.0, z]]), l2i[F0])[0], [80.0, 48.0, 10.0])
     ax = np.deg2rad(55.0)
-    p = np.array([[1.5 + 10 * np.cos(ax), 10 * np.sin(ax), 1.6]])
+    p = np.array([[1.5 + 10 * np.cos(ax), 10 * np.sin(ax), z]])
     np.testing.assert_allclose(project(p, l2i[L0])[0], [80.0, 48.0, 10.0], atol=1e-9)
     # Higher points are higher in the image (smaller v), left points more to the left (smaller u).
-    up, left = project(np.array([[11.5, 0.0, 2.6], [11.5, 1.0, 1.6]]), l2i[F0])
+    up, left = project(np.array([[11.5, 0.0, z + 1], [11.5, 1.0, z]]), l2i[F0])
     assert up[1] < 48 and left[0] < 80
 
 
