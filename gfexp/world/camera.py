@@ -157,8 +157,10 @@ class _RigRays:
 
 @lru_cache(maxsize=8)
 def rig_rays(rig: CameraRig, hw: tuple[int, int], grid: Grid) -> _RigRays:
+    """Per-pixel rays of the rig and everything about their ground hits (cached: the ground is
+    the plane z = 0 in the ego frame, so it only depends on the rig, the image size and the grid)."""
     h, w = hw
-    v, u = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
+    v, u = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")  # pixel centres
     dirs, origins = [], []
     for view in rig.views:
         k = intrinsics(view, hw)
@@ -166,18 +168,20 @@ def rig_rays(rig: CameraRig, hw: tuple[int, int], grid: Grid) -> _RigRays:
         dirs.append(cam.reshape(-1, 3) @ cam_to_ego_rotation(view).T)
         origins.append(np.array([view.x_m, view.y_m, view.z_m]))
     dirs, origins = np.concatenate(dirs), np.stack(origins)
-    oz = np.repeat(origins[:, 2], h * w)
-    with np.errstate(divide="ignore"):
-        depth = np.where(dirs[:, 2] < 0, oz / -np.minimum(dirs[:, 2], -1e-300), np.inf)
-    ground = np.repeat(origins, h * w, axis=0)[:, :2] + np.where(np.isfinite(depth), depth, 0)[:, None] * dirs[:, :2]
+    start = np.repeat(origins, h * w, axis=0)
+    down = dirs[:, 2] < 0
+    depth = np.full(len(dirs), np.inf)
+    depth[down] = start[down, 2] / -dirs[down, 2]  # ray meets z = 0
+    ground = start[:, :2] + np.where(down, depth, 0.0)[:, None] * dirs[:, :2]
     i, j, inside = grid.index(ground)
-    texel = np.where(inside & np.isfinite(depth), i * grid.shape[1] + j, grid.shape[0] * grid.shape[1])
-    fog = 1 - np.exp(-np.where(np.isfinite(depth), depth, np.inf) / rig.fog_distance_m)
+    texel = np.where(inside & down, i * grid.shape[1] + j, grid.shape[0] * grid.shape[1])
+    fog = 1 - np.exp(-depth / rig.fog_distance_m)  # 1 for the sky
     clear = (1 - fog).astype(np.float32)
     haze = (SKY_RGB[:, None] * fog).astype(np.float32)
-    for a in (dirs, depth, texel, clear, haze):
+    l2i = lidar2img(rig, hw)
+    for a in (origins, dirs, depth, texel, clear, haze, l2i):
         a.setflags(write=False)
-    return _RigRays(origins, dirs, depth, texel, clear, haze, lidar2img(rig, hw))
+    return _RigRays(origins, dirs, depth, texel, clear, haze, l2i)
 
 
 # ---- rendering --------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ import torch
 
 from gfexp.configbase import Strict
 from gfexp.data.contract import LIDAR_RANGE_M, NUM_FUTURE_POSES, Features, Preset, Targets, status_vector
-from gfexp.world.camera import CameraRig, render_cameras, rig_rays
+from gfexp.world.camera import CameraRig, lidar2img, render_cameras
 from gfexp.world.lidar import LidarConfig, cast_lidar, lidar_histogram
 from gfexp.world.raster import CLASS, EgoScene, bev_grid, semantic_bev, surface_texture
 from gfexp.world.records import (
@@ -66,7 +66,7 @@ def build_sample(record: SceneRecord, preset: Preset, *, sensors: SensorConfig |
     agents, mask = agent_targets(scene.boxes, scene.box_types, preset.num_agents)
     feats = Features(
         camera=torch.from_numpy(rgb),
-        lidar2img=torch.from_numpy(rig_rays(rig, tuple(preset.camera_hw), tex_grid).l2i.astype(np.float32)),
+        lidar2img=torch.from_numpy(lidar2img(rig, tuple(preset.camera_hw)).astype(np.float32)),
         lidar_bev=torch.from_numpy(lidar_histogram(points, preset.lidar_grid)),
         status=torch.from_numpy(status_feature(record)),
         token=record.token,

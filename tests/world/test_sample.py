@@ -111,3 +111,14 @@ def test_draw_sample_writes_a_figure(tmp_path):
     rec = _record(AGENTS)
     path = draw_sample(*build_sample(rec, TINY), tmp_path / "s.png", record=rec)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
+
+
+def test_empty_scene_gives_ground_only_sensors_and_empty_targets():
+    rec = _record([])
+    rec.map.walkways.clear()
+    feats, targs = build_sample(rec, TINY)
+    feats.validate(TINY)
+    targs.validate(TINY)
+    assert feats.lidar_bev.sum() == 0  # every return is from the ground, below 0.2 m
+    assert not targs.agents_mask.any() and not targs.agents.any()
+    assert set(np.unique(targs.bev_semantic.numpy())) == {CLASS["background"], CLASS["road"], CLASS["centerline"]}
