@@ -229,6 +229,18 @@ def test_flatten_tokens_are_the_fused_lidar_cells():
     assert scene.bev.shape[-2:] == (TINY.lidar_grid // 4,) * 2
 
 
+def test_flatten_bridges_different_backbone_widths():
+    """ResNet-18 images (64..512 channels) with a tiny_cnn LiDAR (16..64): 1x1 convs in and out."""
+    torch.manual_seed(0)
+    ib = build_backbone("resnet18", {}, in_chans=3, key="model.image_backbone")
+    lb = build_backbone("tiny_cnn", {}, in_chans=1, key="model.lidar_backbone")
+    fusion = build_fusion("flatten", TINY_PARAMS["flatten"], image=ib.spec(), lidar=lb.spec(), preset=TINY)
+    scene = fusion(batch(1), ib, lb)
+    assert scene.tokens.shape == (1, 4, 32) and torch.isfinite(scene.bev).all()
+    scene.tokens.sum().backward()
+    assert fusion.fusions[0].lidar_in.weight.grad.abs().sum() > 0
+
+
 def test_bev_tokens_pool_the_grid():
     fusion, ib, lb = build("bev")
     scene = fusion(batch(1), ib, lb)

@@ -192,7 +192,8 @@ class GaussianFusion(FusionBackend):
         ctx = SensorContext(lidar2img=feats.lidar2img, image_hw=tuple(feats.camera.shape[-2:]), range_m=LIDAR_RANGE_M)
         b, v = img[0].shape[:2]
         if self.p.explicit:
-            ctx.lidar_value, ctx.lidar_shapes, ctx.lidar_starts = flatten_levels(self.point_neck(lidar), self.p.num_groups)
+            maps = self.point_neck(lidar)
+            ctx.lidar_value, ctx.lidar_shapes, ctx.lidar_starts = flatten_levels(maps, self.p.num_groups)
             maps = self.image_neck([f.flatten(0, 1) for f in img])
             ctx.image_value, ctx.image_shapes, ctx.image_starts = flatten_levels(maps, self.p.num_groups)
         if self.p.implicit:
