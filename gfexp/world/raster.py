@@ -158,42 +158,26 @@ def segments(lines: list[np.ndarray]) -> np.ndarray:
     return np.concatenate([np.stack([ln[:-1], ln[1:]], axis=1) for ln in lines])
 
 
-def split_segments(seg: np.ndarray, max_len: float) -> tuple[np.ndarray, np.ndarray]:
-    """Segments [S, 2, 2] cut into pieces no longer than `max_len`: (start [S', 2], end [S', 2])."""
-    p, q = seg[:, 0], seg[:, 1]
-    pieces = np.maximum(np.ceil(np.linalg.norm(q - p, axis=1) / max_len), 1).astype(np.int64)
-    if (pieces == 1).all():
-        return p, q
-    k_seg, k = expand_ranges(np.zeros_like(pieces), pieces)
-    f0 = (k / pieces[k_seg])[:, None]
-    f1 = ((k + 1) / pieces[k_seg])[:, None]
-    d = q[k_seg] - p[k_seg]
-    return p[k_seg] + f0 * d, p[k_seg] + f1 * d
-
-
 def polyline_mask(grid: Grid, seg: np.ndarray, half_width: float) -> np.ndarray:
-    """Cells [nx, ny] whose centre lies within `half_width` of any segment [S, 2, 2] (`segments`).
+    """Cells [nx, ny] whose centre lies within `half_width` of any segment [S, 2, 2] (`segments`),
+    each segment widened into a rectangle with square caps (it reaches `half_width` past both
+    ends, so consecutive segments of a polyline join without gaps).
 
     The half width is raised to half a cell, so that a line drawn on a coarse grid stays connected.
+    The rectangles are filled together by the winding scanline.
     """
-    nx, ny = grid.shape
-    mask = np.zeros((nx, ny), dtype=bool)
     r = max(half_width, grid.cell / 2)
-    if len(seg) == 0:
-        return mask
-    p, q = split_segments(seg, max_len=4 * grid.cell)
-    lo, hi = np.minimum(p, q) - r, np.maximum(p, q) + r
-    i0 = np.clip(np.ceil((lo[:, 0] - grid.x0) / grid.cell - 0.5), 0, nx).astype(np.int64)
-    i1 = np.clip(np.floor((hi[:, 0] - grid.x0) / grid.cell - 0.5) + 1, 0, nx).astype(np.int64)
-    j0 = np.clip(np.ceil((lo[:, 1] - grid.y0) / grid.cell - 0.5), 0, ny).astype(np.int64)
-    j1 = np.clip(np.floor((hi[:, 1] - grid.y0) / grid.cell - 0.5) + 1, 0, ny).astype(np.int64)
-    seg, i, j = expand_rects(i0, i1, j0, j1)
-    c = np.stack([grid.x0 + (i + 0.5) * grid.cell, grid.y0 + (j + 0.5) * grid.cell], axis=1)
-    d = q[seg] - p[seg]
-    t = np.clip(np.einsum("ij,ij->i", c - p[seg], d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-12), 0, 1)
-    near = np.linalg.norm(c - p[seg] - t[:, None] * d, axis=1) <= r
-    mask[i[near], j[near]] = True
-    return mask
+    lo, hi = seg.min(axis=1), seg.max(axis=1)  # keep segments whose band can reach the grid
+    x1, y1 = grid.x0 + grid.shape[0] * grid.cell, grid.y0 + grid.shape[1] * grid.cell
+    near = (hi[:, 0] >= grid.x0 - r) & (lo[:, 0] <= x1 + r) & (hi[:, 1] >= grid.y0 - r) & (lo[:, 1] <= y1 + r)
+    p, q = seg[near, 0], seg[near, 1]
+    length = np.linalg.norm(q - p, axis=1, keepdims=True)
+    ok = length[:, 0] > 0
+    u = (q[ok] - p[ok]) / length[ok] * r  # along the segment, length r
+    n = np.stack([-u[:, 1], u[:, 0]], axis=1)  # to its left, length r
+    a, b = p[ok] - u, q[ok] + u
+    corners = np.stack([a + n, b + n, b - n, a - n], axis=1)  # [S, 4, 2], one orientation for all
+    return winding_mask(grid, corners.reshape(-1, 2), np.roll(corners, -1, axis=1).reshape(-1, 2))
 
 
 # ---- the semantic BEV target ------------------------------------------------------------------

@@ -22,7 +22,7 @@ import torch
 
 from gfexp.configbase import Strict
 from gfexp.data.contract import LIDAR_RANGE_M, NUM_FUTURE_POSES, Features, Preset, Targets, status_vector
-from gfexp.world.camera import CameraRig, lidar2img, render_cameras
+from gfexp.world.camera import CameraRig, render_cameras, rig_rays
 from gfexp.world.lidar import LidarConfig, cast_lidar, lidar_histogram
 from gfexp.world.raster import CLASS, EgoScene, bev_grid, semantic_bev, surface_texture
 from gfexp.world.records import (
@@ -60,13 +60,14 @@ def build_sample(record: SceneRecord, preset: Preset, *, sensors: SensorConfig |
     tex_grid = rig.texture_grid(preset.bev_cell_m / 2)
     scene = ego_scene(record, window=_window(tex_grid))
     texture = surface_texture(scene, tex_grid)
-    rgb, _ = render_cameras(texture, tex_grid, scene.boxes, scene.box_types, rig, tuple(preset.camera_hw))
+    hw = tuple(preset.camera_hw)
+    rgb, _ = render_cameras(texture, tex_grid, scene.boxes, scene.box_types, rig, hw)
     lidar = sensors.lidar.resolved(preset)
     points = cast_lidar(scene.boxes, lidar, np.random.default_rng(seed))
     agents, mask = agent_targets(scene.boxes, scene.box_types, preset.num_agents)
     feats = Features(
         camera=torch.from_numpy(rgb),
-        lidar2img=torch.from_numpy(lidar2img(rig, tuple(preset.camera_hw)).astype(np.float32)),
+        lidar2img=torch.from_numpy(rig_rays(rig, hw, tex_grid).l2i.astype(np.float32)),  # cached lidar2img
         lidar_bev=torch.from_numpy(lidar_histogram(points, preset.lidar_grid)),
         status=torch.from_numpy(status_feature(record)),
         token=record.token,

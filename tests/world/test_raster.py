@@ -35,13 +35,19 @@ def test_polygon_fill_matches_shapely_on_cell_centres_with_holes_and_overlaps():
     np.testing.assert_array_equal(got, want)  # overlapping boxes do not cancel, the hole stays empty
 
 
-def test_polyline_mask_is_the_distance_band_around_the_line():
+def test_polyline_mask_is_the_band_of_square_capped_segments():
     grid = Grid(0.0, -32.0, 0.25, (128, 256))
     lines = [np.array([[0.0, -10.0], [30.0, 20.0]]), np.array([[5.0, 5.0], [5.0, 25.0], [30.0, 25.0]])]
     got = polyline_mask(grid, segments(lines), half_width=0.3)
     x, y = _centres(grid)
-    want = shapely.distance(shapely.MultiLineString(lines), shapely.points(x, y)) <= 0.3
+    band = shapely.union_all([shapely.LineString(s).buffer(0.3, cap_style="square", join_style="mitre")
+                              for s in segments(lines)])
+    want = shapely.contains_xy(band, x, y)
+    assert want.sum() > 300
     np.testing.assert_array_equal(got, want)
+    # Within the straight parts this is the distance band: no cell nearer than 0.3 m is missed.
+    dist = shapely.distance(shapely.MultiLineString(lines), shapely.points(x, y))
+    assert got[dist <= 0.3].all()
 
 
 def test_thin_lines_stay_connected_on_coarse_grids():
