@@ -4,12 +4,14 @@ camera ground texture.
 A `Grid` maps array index (i, j) to the metric cell centre
 (x0 + (i + 0.5) * cell, y0 + (j + 0.5) * cell): axis 0 is x, axis 1 is y, both increasing with the
 index. A cell is painted when its *centre* lies inside a polygon (nonzero winding, so overlapping
-polygons of one class add up instead of cancelling) or within a polyline's half width.
+polygons of one class add up instead of cancelling) or inside a polyline's band: each segment
+widened to a rectangle of the line's width with square caps (half a cell at least, so thin lines
+stay connected on coarse grids).
 
 Polygons are filled by a vectorised scanline: every edge deposits its winding sign (+1 / -1) at
 the first cell whose centre lies past its crossing of each row; a cumulative sum along axis 1 then
 gives every cell centre's winding number. The cost is O(edge-row crossings + cells), with one
-handful of numpy calls per class, whatever the number of polygons.
+handful of numpy calls per class, whatever the number of polygons or segments.
 
 Semantic BEV (`semantic_bev`): rows index x from 0 to 32 m forward, columns index y from -32 m
 (column 0, right of the ego) to +32 m (last column, left). Both axes increase with the index, as in
