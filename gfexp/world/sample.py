@@ -45,25 +45,28 @@ class SensorConfig(Strict):
     cameras: CameraRig = CameraRig()
 
 
-def build_sample(record: SceneRecord, preset: Preset, *, sensors: SensorConfig | None = None,
+_DEFAULT_SENSORS = SensorConfig()
+
+
+def build_sample(record: SceneRecord, preset: Preset | str, *, sensors: SensorConfig | None = None,
                  seed: int = 0) -> tuple[Features, Targets]:
     """Features and targets of `record` at t = 0, at the sizes of `preset`.
 
     Args:
         record: the scene (world frame).
-        preset: image / grid sizes (`Preset.get("tiny")`, `Preset.get("paper")`).
+        preset: image / grid sizes (`Preset.get("tiny")`, `Preset.get("paper")`, or the name).
         sensors: sensor models; None takes the defaults.
         seed: seeds the LiDAR noise and dropout.
     """
-    sensors = sensors or SensorConfig()
+    preset = Preset.get(preset) if isinstance(preset, str) else preset
+    sensors = sensors or _DEFAULT_SENSORS
     rig = sensors.cameras
     tex_grid = rig.texture_grid(preset.bev_cell_m / 2)
     scene = ego_scene(record, window=_window(tex_grid))
     texture = surface_texture(scene, tex_grid)
     hw = tuple(preset.camera_hw)
     rgb, _ = render_cameras(texture, tex_grid, scene.boxes, scene.box_types, rig, hw)
-    lidar = sensors.lidar.resolved(preset)
-    points = cast_lidar(scene.boxes, lidar, np.random.default_rng(seed))
+    points = cast_lidar(scene.boxes, sensors.lidar.resolved(preset), np.random.default_rng(seed))
     agents, mask = agent_targets(scene.boxes, scene.box_types, preset.num_agents)
     feats = Features(
         camera=torch.from_numpy(rgb),
@@ -80,6 +83,16 @@ def build_sample(record: SceneRecord, preset: Preset, *, sensors: SensorConfig |
         token=record.token,
     )
     return feats, targs
+
+
+def lidar_points(record: SceneRecord, preset: Preset | str, *, sensors: SensorConfig | None = None,
+                 seed: int = 0) -> np.ndarray:
+    """The ego-frame LiDAR points [M, 3] behind `build_sample(record, preset, sensors, seed)`'s
+    `lidar_bev` (same rays, same noise and dropout draws), e.g. for a 3D viewer."""
+    preset = Preset.get(preset) if isinstance(preset, str) else preset
+    sensors = sensors or _DEFAULT_SENSORS
+    boxes, _ = current_boxes(record)
+    return cast_lidar(boxes, sensors.lidar.resolved(preset), np.random.default_rng(seed))
 
 
 # ---- the scene around the ego -----------------------------------------------------------------

@@ -10,7 +10,8 @@ from gfexp.world.raster import CLASS
 from gfexp.world.records import (
     CURRENT_INDEX, EGO_STATE_DIM, NUM_STEPS, AgentType, Ego, Lane, MapRecord, SceneRecord, ego_to_world,
 )
-from gfexp.world.sample import SensorConfig, build_sample, offset_polyline
+from gfexp.world.lidar import lidar_histogram
+from gfexp.world.sample import SensorConfig, build_sample, lidar_points, offset_polyline
 from gfexp.world.show import draw_sample
 
 TINY, PAPER = Preset.get("tiny"), Preset.get("paper")
@@ -90,6 +91,8 @@ def test_same_seed_same_bytes_and_the_seed_drives_the_lidar():
     for a, b in [(a_f, b_f), (a_t, b_t)]:
         for name, t in a.tensors().items():
             assert t.numpy().tobytes() == getattr(b, name).numpy().tobytes(), name
+    pts = lidar_points(rec, "tiny", seed=5)  # the very points behind lidar_bev
+    assert lidar_histogram(pts, TINY.lidar_grid).tobytes() == a_f.lidar_bev.numpy().tobytes()
     sensors = SensorConfig(lidar={"dropout": 0.5})
     c = build_sample(rec, TINY, sensors=sensors, seed=5)[0].lidar_bev
     d = build_sample(rec, TINY, sensors=sensors, seed=6)[0].lidar_bev
