@@ -119,13 +119,13 @@ def generate(cfg: GeneratorConfig, root: str | Path = "results/data", *, jobs: i
     """Generate (or reuse, or finish) the dataset of `cfg` under `root`; returns its folder."""
     from gfexp.world.scenarios import sample_kinds
 
-    _components(cfg)  # fail on a bad world/sensor block before any work
+    _components(cfg)  # fail on a bad world/sensor block or scenario mix before any work
+    kinds = sample_kinds(cfg.scenario_mix, cfg.scenes, scene_seed(cfg.seed, cfg.split, -1))
     folder = dataset_dir(cfg, root)
     if (folder / MANIFEST).exists() and json.loads((folder / MANIFEST).read_text()).get("complete"):
         return folder
     for sub in ("samples", "records", "scenes"):
         (folder / sub).mkdir(parents=True, exist_ok=True)
-    kinds = sample_kinds(cfg.scenario_mix, cfg.scenes, scene_seed(cfg.seed, cfg.split, -1))
     cfg_json = cfg.model_dump_json()
     todo = [(i, kinds[i], scene_seed(cfg.seed, cfg.split, i), folder, cfg_json)
             for i in range(cfg.scenes) if not (folder / "scenes" / f"{i:07d}.json").exists()]
