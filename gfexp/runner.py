@@ -41,8 +41,8 @@ def train_eval(cfg, run_dir: Path) -> dict[str, float]:
     from gfexp.eval.commands import evaluate
     from gfexp.train import train
 
-    checkpoint = train(cfg, run_dir)
-    return evaluate(cfg, checkpoint, run_dir, split=cfg.eval.split)
+    result = train(cfg.model, cfg.train, cfg.data, run_dir)  # resumes from run_dir's checkpoint
+    return evaluate(cfg, result.checkpoint, run_dir, split=cfg.eval.split)
 
 
 def environment() -> dict:

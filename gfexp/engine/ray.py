@@ -58,10 +58,11 @@ class RayEngine(Engine):
         if gpus is None:
             gpus = 1.0 if ray.cluster_resources().get("GPU", 0) > 0 else 0.0
         self._task = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(_run_task)
-        # The driver's imports path travels with the task, so `imports:` plugins resolve there too.
-        self._env = {"GFEXP_GIT_COMMIT": git_commit() or "",
-                     "PYTHONPATH": os.pathsep.join(filter(None, [os.getcwd(),
-                                                                 os.environ.get("PYTHONPATH")]))}
+        # What travels from the driver to every task: the imports path (so `imports:` plugins
+        # resolve on the workers too) and the GFEXP_* variables; nothing else of the driver's env.
+        self._env = {k: v for k, v in os.environ.items() if k.startswith("GFEXP_")}
+        self._env.update(GFEXP_GIT_COMMIT=git_commit() or "", PYTHONPATH=os.pathsep.join(
+            filter(None, [os.getcwd(), os.environ.get("PYTHONPATH")])))
 
     def teardown(self) -> None:
         if getattr(self, "_started_here", False):

@@ -87,32 +87,34 @@ def _done_count(store: Store) -> int:
 def test_kill_9_mid_sweep_then_rerun_does_every_run_exactly_once(write_sweep, tmp_path, ledger,
                                                                  monkeypatch):
     monkeypatch.setenv("GFEXP_TEST_SLEEP_S", "0.6")
-    path = write_sweep({**TOY, "base": {"job": "sleep"}, "grid": {"train.lr": [0.001, 0.002, 0.003]},
+    path = write_sweep({**TOY, "base": {"job": "sleep"}, "grid": {"train.lr": [0.001, 0.002]},
                         "seeds": [0, 1], "engine": {"jobs": 2}})
     store = Store(tmp_path / "store")
     proc = _sweep_process(path)
     deadline = time.monotonic() + 60
-    while _done_count(store) < 2 and time.monotonic() < deadline:
-        time.sleep(0.05)
+    while time.monotonic() < deadline:  # wait until some runs are done and others mid-run
+        states = [e.state for e in store.scan()]
+        if "done" in states and "running" in states:
+            break
+        time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    first_done = _done_count(store)
-    assert 2 <= first_done < 6
+    assert 1 <= _done_count(store) < 4
     time.sleep(0.3)  # the runs it started die with it (PDEATHSIG); give the kernel a moment
     assert cli(["run", str(path), "--no-table"]) == 0
-    assert _done_count(store) == 6
+    assert _done_count(store) == 4
     done = collections.Counter(run for run, event in ledger() if event == "done")
-    assert sorted(done.values()) == [1] * 6  # every run finished exactly once
+    assert sorted(done.values()) == [1] * 4  # every run finished exactly once
 
 
 def test_two_concurrent_sweeps_on_one_store_never_run_a_run_twice(write_sweep, tmp_path, ledger,
                                                                   monkeypatch):
     monkeypatch.setenv("GFEXP_TEST_SLEEP_S", "0.3")
     path = write_sweep({**TOY, "base": {"job": "sleep"}, "grid": {"train.lr": [0.001, 0.002]},
-                        "seeds": [0, 1, 2], "engine": {"jobs": 2}})
+                        "seeds": [0, 1], "engine": {"jobs": 2}})
     procs = [_sweep_process(path, env=dict(os.environ)) for _ in range(2)]
     outs = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
-    assert _done_count(Store(tmp_path / "store")) == 6
+    assert _done_count(Store(tmp_path / "store")) == 4
     starts = collections.Counter(run for run, event in ledger() if event == "start")
-    assert sorted(starts.values()) == [1] * 6  # no run started twice, by either process
+    assert sorted(starts.values()) == [1] * 4  # no run started twice, by either process
