@@ -1,8 +1,10 @@
 """`gfexp bench data`: synthetic samples generated per second on one core, at both presets.
 
-Times the whole per-sample pipeline in one process (episode simulation, LiDAR ray casting, camera
-rendering, rasters, encoding and writing to disk), so the figure is what `gfexp data generate`
-achieves per worker process. Aim: tiny >= 100/s, paper >= 5/s.
+Times the whole per-sample pipeline in one single-threaded process (episode simulation, LiDAR ray
+casting, camera rendering, rasters, encoding and writing to disk), so the figure is what one
+`gfexp data generate` worker achieves. The clock is the process's CPU time, which is what "per core"
+means and stays honest on a shared machine; wall time is reported beside it. Aim: tiny >= 100/s,
+paper >= 5/s.
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=12345, help="a seed no cached dataset uses")
 
 
-def measure(preset: str, scenes: int, seed: int) -> tuple[float, int]:
-    """Samples per second on one core for `scenes` fresh episodes; returns (rate, samples)."""
+def measure(preset: str, scenes: int, seed: int) -> tuple[float, float, int]:
+    """Samples per CPU-second and per wall-second for `scenes` fresh episodes, and the sample count."""
     import torch
 
     from gfexp.data.synthetic import GeneratorConfig, generate
@@ -33,18 +35,18 @@ def measure(preset: str, scenes: int, seed: int) -> tuple[float, int]:
     cfg = GeneratorConfig(preset=preset, split="train", scenes=scenes, seed=seed)
     with tempfile.TemporaryDirectory() as root:
         generate(GeneratorConfig(preset=preset, split="train", scenes=1, seed=seed + 1), root, jobs=1, quiet=True)
-        start = time.perf_counter()
+        cpu, wall = time.process_time(), time.perf_counter()
         generate(cfg, root, jobs=1, quiet=True)
-        elapsed = time.perf_counter() - start
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     samples = scenes * cfg.samples_per_scene
-    return samples / elapsed, samples
+    return samples / cpu, samples / wall, samples
 
 
 def run(args: argparse.Namespace) -> list[Figure]:
     figures = []
     for preset in args.presets.split(","):
         scenes = getattr(args, f"scenes_{preset}")
-        rate, n = measure(preset, scenes, args.seed)
+        rate, wall_rate, n = measure(preset, scenes, args.seed)
         figures.append(Figure(f"data/{preset}/samples_per_s", rate, "samples/s/core",
-                              note=f"{n} samples, aim >= {AIMS[preset]:g}"))
+                              note=f"{n} samples, {wall_rate:.1f}/s wall, aim >= {AIMS[preset]:g}"))
     return figures
