@@ -1,0 +1,60 @@
+"""`gfexp bench latency [--preset paper|tiny]`: inference latency of each fusion backend, batch 1.
+
+All backends are built and timed side by side in one process, on the same device and thread
+count (both recorded in the notes), interleaved round by round so that machine load drifts hit
+every backend alike. Map construction is detached (`build_map=False`) as in the paper. The paper's
+figures (Table 6: 18 / 43 / 32 ms) are from an RTX 3090; compare ratios, not milliseconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from gfexp.bench import Figure
+from gfexp.bench.flops import BACKENDS, backends_arg, batch_one, build_planners
+
+PAPER_MS = {"flatten": 18.0, "bev": 43.0, "gaussian": 32.0}  # Table 6, RTX 3090
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--preset", default="paper", help="paper (default) or tiny")
+    parser.add_argument("--backends", default=",".join(BACKENDS), help="comma-separated fusion backends")
+    parser.add_argument("--runs", type=int, default=20, help="timed runs per backend")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed runs per backend first")
+    parser.add_argument("--rounds", type=int, default=2, help="interleaved rounds (runs are split over them)")
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+
+
+def run(args: argparse.Namespace) -> list[Figure]:
+    from gfexp.eval.latency import measure_latency
+
+    names = backends_arg(args)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    feats = batch_one(args.preset).to(device)
+    planners = {n: p.to(device) for n, p in build_planners(names, args.preset).items()}
+    rounds = max(1, min(args.rounds, args.runs))
+    times = {n: [] for n in names}
+    last = {}
+    for r in range(rounds):
+        for name, planner in planners.items():
+            runs = args.runs // rounds + (1 if r < args.runs % rounds else 0)
+            rep = measure_latency(lambda p=planner: p(feats, build_map=False), device=device,
+                                  warmup=args.warmup if r == 0 else 1, runs=max(runs, 1))
+            times[name] += rep.samples_ms
+            last[name] = rep
+    paper = args.preset == "paper"
+    figures = []
+    for name in names:
+        t = np.asarray(times[name])
+        rep = last[name]
+        note = (f"median of {len(t)} runs, p90 {np.percentile(t, 90):.1f} ms; {rep.device_name} "
+                f"({rep.device}), {rep.threads} threads" + ("; paper: RTX 3090" if paper else ""))
+        figures.append(Figure(f"latency_ms/{name}", float(np.median(t)), "ms",
+                              PAPER_MS[name] if paper else None, note))
+    return figures
