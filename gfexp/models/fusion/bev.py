@@ -27,7 +27,7 @@ from pydantic import Field
 from torch import nn
 
 from gfexp.configbase import Strict
-from gfexp.data.contract import LIDAR_RANGE_M, Preset
+from gfexp.data.contract import LIDAR_RANGE_M, VIEWS, Preset
 from gfexp.models.backbones import Backbone, BackboneSpec, BasicBlock
 from gfexp.models.fusion.base import FFN, FusionBackend, Neck, PosEmbed, bev_cell_centres, per_sample, require
 from gfexp.models.ops.deform_attn import MSDeformAttn, MultiViewDeformAttn, flatten_levels, lift_pillars
@@ -67,7 +67,8 @@ class BEVLayer(nn.Module):
         self.lidar_norm = nn.LayerNorm(p.dim)
         self.offsets = nn.Linear(p.dim, 2 * p.image_offsets)
         self.image_attn = MultiViewDeformAttn(dim=p.dim, num_groups=p.num_groups, num_levels=len(p.image_levels),
-                                              num_points=p.image_offsets * p.num_pillar_points, num_views=3)
+                                              num_points=p.image_offsets * p.num_pillar_points,
+                                              num_views=len(VIEWS))
         self.image_norm = nn.LayerNorm(p.dim)
         self.ffn = FFN(p.dim, p.ffn_ratio, p.dropout)
         self.p = p

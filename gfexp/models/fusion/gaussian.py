@@ -24,7 +24,7 @@ from pydantic import Field
 from torch import nn
 
 from gfexp.configbase import Strict
-from gfexp.data.contract import LIDAR_RANGE_M, NUM_BEV_CLASSES, Preset
+from gfexp.data.contract import LIDAR_RANGE_M, NUM_BEV_CLASSES, VIEWS, Preset
 from gfexp.models.backbones import Backbone, BackboneSpec
 from gfexp.models.fusion.base import FusionBackend, Neck, PosEmbed, bev_cell_centres, image_pos_embed, per_sample, \
     require, sine_embed
@@ -115,7 +115,7 @@ class GaussianFusion(FusionBackend):
                          num_learnable=p.num_learnable_points, learnable_scale=p.learnable_scale)
         self.explicit = nn.ModuleList([
             ExplicitBranch(p.dim, num_heads=p.num_heads, num_groups=p.num_groups, point_levels=len(p.point_levels),
-                           image_levels=len(p.image_levels), num_views=3, keypoints=keypoints,
+                           image_levels=len(p.image_levels), num_views=len(VIEWS), keypoints=keypoints,
                            num_pillar=p.num_pillar_points, z_min=p.z_min, z_max=p.z_max,
                            learned_top=p.learned_pillar_top, ffn_ratio=p.ffn_ratio, dropout=p.dropout)
             for _ in range(p.num_blocks)])

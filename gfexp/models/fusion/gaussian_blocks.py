@@ -11,6 +11,9 @@ Gaussian (fixed + learnable), n_p pillar points, V views, C semantic classes.
     implicit:  f_imp = CrossAttn(f_imp, M^p_last); CrossAttn(., M^I_last); FFN  (Eq. 2, 3)
                f_imp = SelfAttn(f_imp, e); FFN                                  (Eq. 4)
 
+The deformable weights, the learnable key points and the pillar tops are predicted from f + e,
+e = PosEmbed(m) (DAB-DETR sine + MLP, one per branch, shared by the blocks); GaussianFormer also
+embeds scale, rotation and semantics into that query, which is left out here (UNVERIFIED).
 The paper omits residuals and FFNs; their placement here (add-norm after each attention, an FFN
 after the cross-attentions and after the self-attention) follows GaussianFormer-2's op list and is
 UNVERIFIED.
