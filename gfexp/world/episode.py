@@ -13,7 +13,7 @@ import numpy as np
 import shapely
 
 from gfexp.data.contract import COMMANDS
-from gfexp.world.expert import Expert
+from gfexp.world.expert import Expert, states_on_path
 from gfexp.world.records import (
     CURRENT_INDEX, NUM_STEPS, STEPS_PER_POSE, AgentType, Ego, MapRecord, SceneRecord, wrap_angle,
 )
@@ -95,30 +95,30 @@ def traffic_step(setup: Setup, step: int, ego_discs: Discs, ego_box: np.ndarray,
     peds.step(step, boxes[live], vel[live])
 
 
+def advance(setup: Setup, step: int, static: Discs) -> None:
+    """One 10 Hz step of the open-loop world: the expert decides, then the traffic reacts to it."""
+    ex = setup.expert
+    lights = setup.lights[:, min(step, setup.lights.shape[1] - 1)]
+    vd, pd = setup.vehicles.discs(ex.params.horizons), setup.pedestrians.discs(ex.params.horizons)
+    st = ex.state()
+    ego_vel = np.array([[ex.v * np.cos(st[Ego.HEADING]), ex.v * np.sin(st[Ego.HEADING])]])
+    ego_discs, ego_box = ex.discs((0.5, 1.0)), ex.box()
+    ex.step(Discs.concat([vd, pd, static]), lights, setup.vehicles)
+    traffic_step(setup, step, ego_discs, ego_box, ego_vel, vd.head(), pd.head(), static)
+
+
 def simulate(setup: Setup, n_steps: int) -> Trace:
     """Run the expert and the traffic for n_steps states (step 0 is the setup itself)."""
     ex = setup.expert
     boxes = np.full((setup.num_agents, n_steps, 5), np.nan)
     vel = np.full((setup.num_agents, n_steps, 2), np.nan)
-    ego_s = np.zeros(n_steps)
-    ego_v, ego_a = np.zeros(n_steps), np.zeros(n_steps)
+    ego_s, ego_v, ego_a = np.zeros(n_steps), np.zeros(n_steps), np.zeros(n_steps)
     static = static_discs(setup)
     for t in range(n_steps):
         boxes[:, t], vel[:, t] = agent_boxes(setup)
         ego_s[t], ego_v[t], ego_a[t] = ex.s, ex.v, ex.a
-        if t == n_steps - 1:
-            break
-        lights = setup.lights[:, min(t, setup.lights.shape[1] - 1)]
-        h = ex.params.horizons
-        vd, pd = setup.vehicles.discs(h), setup.pedestrians.discs(h)
-        seen = Discs.concat([vd, pd, static])
-        st = ex.state()
-        ego_vel = np.array([[ex.v * np.cos(st[Ego.HEADING]), ex.v * np.sin(st[Ego.HEADING])]])
-        ego_discs, ego_box = ex.discs((0.5, 1.0)), ex.box()
-        ex.step(seen, lights, setup.vehicles)
-        traffic_step(setup, t, ego_discs, ego_box, ego_vel, vd.head(), pd.head(), static)
-    from gfexp.world.expert import states_on_path
-
+        if t < n_steps - 1:
+            advance(setup, t, static)
     ego = states_on_path(ex.path, ego_s, ego_v, ego_a)
     ego[:, Ego.HEADING] = wrap_angle(ego[:, Ego.HEADING])
     boxes[..., 2] = wrap_angle(boxes[..., 2])
@@ -176,11 +176,19 @@ class Placer:
         self._veh: list[tuple[Path, float, float, float, float, float]] = []
         self._peds: list[tuple[Path, float, float, int, float, bool]] = []
         self._statics: list[tuple[np.ndarray, int]] = []
+        self._surprise: set[int] = set()
 
-    def vehicle(self, path: Path, s: float, v: float, v0: float | None = None) -> int:
-        """Add an IDM vehicle at centre arc length s; returns its index among vehicles."""
+    def vehicle(self, path: Path, s: float, v: float, v0: float | None = None, announced: bool = True) -> int:
+        """Add an IDM vehicle at centre arc length s; returns its index among vehicles.
+
+        Args:
+            announced: whether the expert may plan with this vehicle's path (give way to it at a
+                conflict). False for surprises such as a cut-in, which it must see to react to.
+        """
         length, width = self.rng.uniform(4.2, 4.9), self.rng.uniform(1.8, 2.0)
         self._veh.append((path, float(s), float(v), float(v0 if v0 is not None else v), length, width))
+        if not announced:
+            self._surprise.add(len(self._veh) - 1)
         return len(self._veh) - 1
 
     def stream(self, path: Path, s_from: float, s_to: float, v: float, per_100m: float,
@@ -214,9 +222,11 @@ class Placer:
 
     def parked(self, lines: list[np.ndarray], per_100m: float, keep_out=lambda xy: False) -> None:
         """Parked cars (VEHICLE, standing still) along parking lines [K, 3], at least 7 m apart."""
+        if per_100m <= 0:
+            return
         for line in lines:
             s = self.rng.uniform(0, 15)
-            step = 100.0 / per_100m if per_100m > 0 else np.inf
+            step = 100.0 / per_100m
             while s < len(line) - 5:
                 p = line[int(s)]
                 if not keep_out(p[:2]):
@@ -243,7 +253,7 @@ class Placer:
         types = np.array([t for _, t in self._statics], np.int64)
         expert = Expert(path=route_path, s=ego_s, v=ego_v, stops=stop_positions(route_path, m.lights, m), v0=v0)
         if conflicts:
-            expert.conflicts = find_conflicts(route_path, vehicles)
+            expert.conflicts = [c for c in find_conflicts(route_path, vehicles) if c.j not in self._surprise]
         lanes = [int(x) for x in route_path.lane if x >= 0]
         route = tuple(x for i, x in enumerate(lanes) if i == 0 or x != lanes[i - 1])
         return Setup(kind, seed, m, route, expert, vehicles, peds, statics, types, lights, meta)

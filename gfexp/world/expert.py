@@ -19,7 +19,7 @@ import numpy as np
 
 from gfexp.world.records import EGO_STATE_DIM, PACIFICA, Ego, MapRecord, ego_box
 from gfexp.world.traffic import (
-    DS, DT, Corridors, Discs, IDMParams, Path, Vehicles, box_discs, corridor_accel, must_stop, stop_accel,
+    DS, DT, Corridors, Discs, IDMParams, Path, Vehicles, box_discs, corridor_accel, idm, must_stop, stop_accel,
 )
 
 FRONT_M = PACIFICA.rear_axle_to_center + PACIFICA.length / 2  # rear axle to front bumper
@@ -33,7 +33,9 @@ class ExpertParams:
     jerk: float = 2.5  # |da/dt| bound in normal driving, m/s^3 (NAVSIM lon-jerk bound 4.13)
     emergency_decel: float = 3.5  # a command below -this may use `emergency_jerk`
     emergency_jerk: float = 30.0
-    stop_margin: float = 1.0  # front bumper stops this far before a stop line, m
+    stop_tau: float = 0.6  # s, see `_integrate`: bounds the jerk of the last metre of a stop
+    stop_margin: float = 1.0
+    hold_margin: float = 2.5  # front bumper holds this far before a conflict's edge, m  # front bumper stops this far before a stop line, m
     yield_margin: float = 2.0  # s of clearance the expert keeps before a priority vehicle arrives
     merge_headway: float = 1.5  # s behind which a vehicle on the target lane must arrive after the ego
     horizons: tuple[float, ...] = (0.5, 1.0)  # prediction times for corridor checks, s
@@ -127,24 +129,37 @@ class Expert:
             dist = s_stop - front - p.stop_margin
             if dist > -p.stop_margin and must_stop(lights[light], self.v, dist, p.idm):
                 acc = min(acc, float(stop_accel(self.v, self.v0, max(dist, 0.1), p.idm)))
-        hold = self._hold_distance(vehicles, lights)
+        hold, lead = self._hold_distance(vehicles, lights)
         if hold is not None:
             acc = min(acc, float(stop_accel(self.v, self.v0, max(hold, 0.1), p.idm)))
+        for gap, v_lead in lead:
+            acc = min(acc, float(idm(self.v, self.v0, max(gap, 0.1), self.v - v_lead, p.idm)))
         self._integrate(acc)
 
     def _integrate(self, acc: float) -> None:
         p = self.params
-        jerk = p.emergency_jerk if acc < -p.emergency_decel else p.jerk
+        # crawling needs no hard stop: only a real emergency at speed may brake without jerk limit
+        jerk = p.emergency_jerk if (acc < -p.emergency_decel and self.v > 2.0) else p.jerk
+        if acc > -p.emergency_decel:  # come to rest gently: v decays with time constant stop_tau
+            acc = max(acc, -self.v / p.stop_tau)
         a = float(np.clip(acc, self.a - jerk * DT, self.a + jerk * DT))
         a = float(np.clip(a, -p.idm.b_max, p.idm.a_max))
         v_new = max(self.v + a * DT, 0.0)
+        if v_new < 0.05 and a < 0:
+            v_new = 0.0
         self.s += 0.5 * (self.v + v_new) * DT
         self.v, self.a = v_new, (v_new - self.v) / DT
         self.log.append((self.s, self.v, self.a))
 
-    def _hold_distance(self, vehicles: Vehicles, lights: np.ndarray) -> float | None:
-        """Distance (front bumper) to the nearest hold point of a conflict the expert must yield at."""
-        p, best = self.params, None
+    def _hold_distance(self, vehicles: Vehicles, lights: np.ndarray
+                       ) -> tuple[float | None, list[tuple[float, float]]]:
+        """Where to hold for priority traffic, and virtual leaders at merges.
+
+        Returns:
+            (distance of the front bumper to the nearest hold point, or None; [(gap, speed)] of
+            vehicles that reach a merge point before the ego and so are followed as if ahead).
+        """
+        p, best, lead = self.params, None, []
         front = self.s + FRONT_M
         for c in self.conflicts:
             j = c.j
@@ -158,17 +173,22 @@ class Expert:
                                                                      s - vehicles.s[j] - lj / 2, vehicles.params)
                    for s, light in vehicles.stops[j]):
                 continue  # it will stop at its red light before reaching us
-            hold = c.s_ego - wj / 2 - 1.5 - front
+            d_ego = c.s_ego - front
+            d_j = c.s_other - (vehicles.s[j] + lj / 2)
+            if c.merge and d_j < d_ego:  # it gets there first: follow it (virtual leader)
+                lead.append((d_ego - d_j - lj, float(vehicles.v[j])))
+                continue
+            hold = d_ego - wj / 2 - p.hold_margin
             if hold < -0.5:  # committed: already past the hold point
                 continue
-            t_j = max(c.s_other - (vehicles.s[j] + lj / 2), 0.0) / max(vehicles.v[j], 0.5)
+            t_j = max(d_j, 0.0) / max(vehicles.v[j], 0.5)
             if c.merge:
-                need = _time_to(hold + 1.5 + wj / 2, self.v, p.idm.a_max) + p.merge_headway
+                need = _time_to(d_ego, self.v, p.idm.a_max) + p.merge_headway
             else:
-                need = _time_to(hold + 1.5 + wj + PACIFICA.length + 1.0, self.v, p.idm.a_max) + p.yield_margin
+                need = _time_to(d_ego + wj / 2 + PACIFICA.length + 1.0, self.v, p.idm.a_max) + p.yield_margin
             if t_j < need:
                 best = hold if best is None else min(best, hold)
-        return best
+        return best, lead
 
 
 def _time_to(d: float, v: float, a: float) -> float:

@@ -71,15 +71,20 @@ def generate_episode(kind: str, seed: int, *, samples: int = 2, world: WorldConf
     return cut_records(setup, simulate(setup, episode_steps(samples)), samples)
 
 
-def build_setup(kind: str, seed: int, *, samples: int = 2, world: WorldConfig | dict | None = None) -> Setup:
-    """The episode's initial world (used by `generate_episode` and the closed-loop `World`)."""
+def build_setup(kind: str, seed: int, *, samples: int = 2, world: WorldConfig | dict | None = None,
+                n_steps: int | None = None) -> Setup:
+    """The episode's initial world (used by `generate_episode` and the closed-loop `World`).
+
+    Args:
+        n_steps: length of the light schedule (default: what `samples` tokens need).
+    """
     fn = SCENARIO.get(kind, key="scenario")
     if not isinstance(samples, int) or not 1 <= samples <= MAX_SAMPLES:
         raise UserError("samples per episode out of range", key="samples", value=samples,
                         allowed=[f"1..{MAX_SAMPLES}"])
     cfg = world if isinstance(world, WorldConfig) else WorldConfig.parse(world)
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, zlib.crc32(kind.encode())])
-    setup = fn(rng, cfg, episode_steps(samples))
+    setup = fn(rng, cfg, n_steps or episode_steps(samples))
     setup.kind, setup.seed = kind, int(seed)
     return setup
 
@@ -150,7 +155,7 @@ def free_driving(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     ego_lane = road.forward[i]
     path = Path.from_lanes(b, [ego_lane])
     v = cfg.speed_limit * rng.uniform(0.7, 0.95)
-    s0 = cfg.arm_length * 0.6 + rng.uniform(-20, 20)
+    s0 = cfg.arm_length * 0.6 + rng.uniform(-10, 20)
     pl = Placer(b.build(), rng)
     _road_traffic(pl, b, road, cfg, ego_lane, s0 + FRONT_M, v)
     _dressing(pl, b, cfg)
@@ -212,7 +217,7 @@ def emergency_cut_in(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     s_cut = s_ego_cut + FRONT_M + gap + 2.3  # cutter centre when it starts to move over
     cutter = lane_change(other, path, s_cut, rng.uniform(14.0, 18.0))
     pl = Placer(b.build(), rng)
-    j = pl.vehicle(cutter, s_cut - v_cut * k_cut * DT, v_cut)
+    j = pl.vehicle(cutter, s_cut - v_cut * k_cut * DT, v_cut, announced=False)
     for lane in road.backward:
         q = Path.from_lanes(b, [lane])
         pl.stream(q, 0.0, q.length, cfg.speed_limit * 0.9, cfg.traffic_density * 0.8)
@@ -267,12 +272,12 @@ def merge(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     pl = Placer(b.build(), rng)
     v_main = cfg.speed_limit * rng.uniform(0.7, 0.85)
     # a platoon on the main lane with a gap timed for the ego: the car ahead of the gap reaches the
-    # merge 1.5-2.5 s before the ego would, the one behind it 3-4 s after
+    # merge 2.2-3 s before the ego would, the one behind it 2.8-3.6 s after
     t_ego = (s_merge - s0 - FRONT_M) / v
-    arrivals = [t_ego - rng.uniform(1.5, 2.5)]
+    arrivals = [t_ego - rng.uniform(2.2, 3.0)]
     while arrivals[-1] > -30:
         arrivals.append(arrivals[-1] - rng.uniform(2.5, 4.0))
-    arrivals.append(t_ego + rng.uniform(3.0, 4.0))
+    arrivals.append(t_ego + rng.uniform(2.8, 3.6))
     while arrivals[-1] < 30:
         arrivals.append(arrivals[-1] + rng.uniform(2.5, 4.0))
     for t in arrivals:

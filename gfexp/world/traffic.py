@@ -102,10 +102,14 @@ class Path:
         """Arc length [M] of the nearest path point to each point [M, 2]."""
         xy = np.atleast_2d(xy)
         k = np.argmin(((xy[:, None, :] - self.xy[None]) ** 2).sum(-1), axis=1)
-        k0 = np.clip(k, 0, len(self.xy) - 2)
-        t = self.xy[k0 + 1] - self.xy[k0]
-        f = np.clip(((xy - self.xy[k0]) * t).sum(-1) / np.maximum((t * t).sum(-1), 1e-12), 0.0, 1.0)
-        return (k0 + f) * DS
+        best_s, best_d = np.zeros(len(xy)), np.full(len(xy), np.inf)
+        for k0 in (np.clip(k - 1, 0, len(self.xy) - 2), np.clip(k, 0, len(self.xy) - 2)):
+            t = self.xy[k0 + 1] - self.xy[k0]
+            f = np.clip(((xy - self.xy[k0]) * t).sum(-1) / np.maximum((t * t).sum(-1), 1e-12), 0.0, 1.0)
+            d = ((self.xy[k0] + f[:, None] * t - xy) ** 2).sum(-1)
+            better = d < best_d
+            best_s, best_d = np.where(better, (k0 + f) * DS, best_s), np.where(better, d, best_d)
+        return best_s
 
     def lateral(self, xy: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Signed lateral offset (left positive) of points [M, 2] from the path at arc lengths s."""
@@ -298,8 +302,11 @@ def corridor_accel(c: Corridors, rows: np.ndarray, s: np.ndarray, v: np.ndarray,
     if len(ii) == 0:
         return acc
     k = inside.argmax(axis=1)
-    gap = ahead[ii, k] - length[ii] / 2 - discs.r[dd]
     hd = c.heading[rows[ii], idx[ii, k]]
+    # along-path position of the disc centre (the first sample inside is up to `lim` before it)
+    rel_xy = discs.xy[dd] - corr[np.arange(len(ii)), k]
+    along = ahead[ii, k] + rel_xy[:, 0] * np.cos(hd) + rel_xy[:, 1] * np.sin(hd)
+    gap = along - length[ii] / 2 - discs.r[dd]
     v_lead = np.maximum(discs.vel[dd, 0] * np.cos(hd) + discs.vel[dd, 1] * np.sin(hd), 0.0)
     a_pair = idm(v[ii], v_des[ii], gap, v[ii] - v_lead, p)
     np.minimum.at(acc, ii, a_pair)
