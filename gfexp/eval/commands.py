@@ -1,0 +1,182 @@
+"""`gfexp eval RUN_OR_CHECKPOINT --split test`: run a trained planner over a split and score it.
+
+    gfexp eval results/runs/<id>                 # a run folder: config.yaml + checkpoint.pt
+    gfexp eval path/to/checkpoint.pt --split val --postproc smooth --no-human-filter --out DIR
+
+Writes `metrics.json` (flat {name: float}: every sub-metric mean, PDMS, EPDMS, map mIoU and IoU per
+class, counts) and `scenes.csv` (one row per scene, the store's per-scene file: it feeds seed
+statistics and failure mining) into the run folder or `--out`, and prints a summary.
+`evaluate(...)` is the same thing for the orchestration runner.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gfexp.errors import UserError
+from gfexp.eval.pdm import ROW_FIELDS, SUBMETRICS, ScoreRow, aggregate, score_split
+from gfexp.progress import progress
+
+METRICS_JSON = "metrics.json"
+SCENES_CSV = "scenes.csv"
+CHECKPOINT = "checkpoint.pt"
+CONFIG = "config.yaml"
+
+
+# ---- the core, called by the runner --------------------------------------------------------
+
+
+def evaluate(exp_cfg, checkpoint_path, out_dir, *, split: str = "test", postproc: str | None = None,
+             human_filter: bool | None = None, device: str | None = None) -> dict[str, float]:
+    """Predict, score and write the results of one checkpoint on one split.
+
+    Args:
+        exp_cfg: the resolved `ExperimentConfig` (data, model and eval blocks are used).
+        checkpoint_path: a training checkpoint (`gfexp.train` format, weights under "model").
+        out_dir: where `metrics.json` and `scenes.csv` go.
+        postproc: POSTPROC registry name; default `exp_cfg.eval.postproc`.
+        human_filter: default `exp_cfg.eval.human_filter`.
+    Returns:
+        The flat metrics written to `metrics.json` (finite floats only).
+    """
+    from gfexp.data.dataset import SampleDataset
+    from gfexp.data.synthetic import ensure_dataset
+    from gfexp.postproc.base import build_postproc
+
+    ecfg = exp_cfg.eval
+    post = build_postproc(postproc if postproc is not None else ecfg.postproc)
+    dataset = SampleDataset(ensure_dataset(exp_cfg.data, split))
+    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    planner = load_planner(exp_cfg.model, checkpoint_path, dataset.preset, dev)
+    plans, cm = predict(planner, dataset, batch_size=ecfg.batch_size, postproc=post, miou=ecfg.miou, device=dev)
+    scorer = ecfg.scorer.model_copy(update={"human_filter": ecfg.human_filter if human_filter is None
+                                            else human_filter})
+    records = [dataset.record(t) for t in dataset.tokens]
+    rows = score_split(records, plans, config=scorer, reference=ecfg.reference)
+    metrics = flat_metrics(aggregate(rows), cm)
+    write_results(Path(out_dir), metrics, rows)
+    return metrics
+
+
+def load_planner(model_cfg, checkpoint_path, preset, device: torch.device):
+    """Build the planner of `model_cfg` and load the checkpoint's weights (eval mode)."""
+    from gfexp.models.planner import build_planner
+    from gfexp.train import load_checkpoint
+
+    state = load_checkpoint(checkpoint_path, device)
+    planner = build_planner(model_cfg, preset)  # the cascade anchors come back with the weights
+    try:
+        planner.load_state_dict(state["model"])
+    except (KeyError, RuntimeError) as exc:
+        raise UserError(f"checkpoint does not fit the model config: {str(exc).splitlines()[0]}",
+                        file=str(checkpoint_path), key="model") from None
+    return planner.to(device).eval()
+
+
+def predict(planner, dataset, *, batch_size: int, postproc=None, miou: bool = True,
+            device: torch.device = torch.device("cpu")):
+    """Plans [S, 8, 3] (numpy) for every sample, and the map confusion matrix (or None)."""
+    from gfexp.data.contract import collate
+    from gfexp.eval.miou import ConfusionMatrix
+
+    cm = ConfusionMatrix() if miou else None
+    plans = []
+    bar = progress(total=len(dataset), desc="predicting")
+    with torch.no_grad():
+        for i in range(0, len(dataset), batch_size):
+            feats, targs = collate([dataset[j] for j in range(i, min(i + batch_size, len(dataset)))])
+            out = planner(feats.to(device), build_map=miou)
+            traj = out.trajectory
+            if postproc is not None:
+                traj = postproc(traj, feats.status.to(traj.device))
+            plans.append(traj.detach().double().cpu().numpy())
+            bev = out.bev_probs if out.bev_probs is not None else out.bev_logits
+            if cm is not None and bev is not None:
+                cm.update(bev, targs.bev_semantic)
+            bar.update(len(targs.token))
+    bar.close()
+    if cm is not None and cm.counts.sum() == 0:
+        cm = None  # the planner has no map head
+    return (np.concatenate(plans) if plans else np.zeros((0, 8, 3))), cm
+
+
+def flat_metrics(agg: dict, cm) -> dict[str, float]:
+    """Aggregates + map IoUs as finite floats (a class never seen has no IoU and is left out)."""
+    out = {k: float(v) for k, v in agg.items()}
+    if cm is not None:
+        out.update({k: v for k, v in cm.summary().items() if np.isfinite(v)})
+    return out
+
+
+def write_results(out_dir: Path, metrics: dict, rows: list[ScoreRow]) -> None:
+    """`metrics.json` and `scenes.csv`, each written to a temp file and renamed."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=ROW_FIELDS)
+    writer.writeheader()
+    for r in rows:
+        writer.writerow(r.as_dict())
+    for name, text in ((SCENES_CSV, buf.getvalue()), (METRICS_JSON, json.dumps(metrics, indent=1) + "\n")):
+        tmp = out_dir / f".{name}.tmp"
+        tmp.write_text(text)
+        tmp.replace(out_dir / name)
+
+
+def summary(metrics: dict) -> str:
+    """A short table: scores, sub-metrics, mIoU, counts."""
+    keys = ["epdms", "pdms", *SUBMETRICS, "miou", "scenes", "scenes_with_prev", "filtered_scenes"]
+    rows = [(k, metrics[k]) for k in keys if k in metrics]
+    width = max(len(k) for k, _ in rows)
+    counts = {"scenes", "scenes_with_prev", "filtered_scenes"}
+    return "\n".join(f"{k:<{width}}  {int(v) if k in counts else f'{100 * v:.2f}'}" for k, v in rows)
+
+
+# ---- the command line ------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("target", metavar="RUN_OR_CHECKPOINT",
+                        help="a run folder (config.yaml + checkpoint.pt) or a checkpoint file")
+    parser.add_argument("--split", default=None, help="split to score (default: the config's eval.split)")
+    parser.add_argument("--postproc", default=None, help="registered post-processor applied first")
+    parser.add_argument("--no-human-filter", action="store_true", help="honest EPDMS: no false-positive filter")
+    parser.add_argument("--config", default=None, help="experiment YAML (default: config.yaml beside the checkpoint)")
+    parser.add_argument("--out", default=None, help="output folder (default: the run folder)")
+    parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda if available)")
+
+
+def resolve_target(target: str, config: str | None):
+    """(experiment config, checkpoint path, run folder) of a run folder or a checkpoint file."""
+    from gfexp.config import load_experiment
+
+    path = Path(target)
+    if path.is_dir():
+        ckpt, run_dir = path / CHECKPOINT, path
+    elif path.is_file():
+        ckpt, run_dir = path, path.parent
+    else:
+        raise UserError("no such run folder or checkpoint", file=str(path))
+    if not ckpt.is_file():
+        raise UserError(f"the run folder has no {CHECKPOINT} (train it first)", file=str(path))
+    cfg_file = Path(config) if config else run_dir / CONFIG
+    if not cfg_file.is_file():
+        raise UserError(f"no {CONFIG} beside the checkpoint; pass --config", file=str(cfg_file))
+    return load_experiment(cfg_file), ckpt, run_dir
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg, ckpt, run_dir = resolve_target(args.target, args.config)
+    split = args.split or cfg.eval.split
+    out = Path(args.out) if args.out else run_dir
+    metrics = evaluate(cfg, ckpt, out, split=split, postproc=args.postproc,
+                       human_filter=False if args.no_human_filter else None, device=args.device)
+    print(f"{ckpt} on {split} ({int(metrics['scenes'])} scenes); results in {out}")
+    print(summary(metrics))
+    return 0

@@ -1,0 +1,62 @@
+"""`gfexp eval` end to end on a tiny generated split with an untrained planner's checkpoint."""
+
+import csv
+import json
+
+import pytest
+import torch
+
+from gfexp.cli import main as cli
+from gfexp.config import ExperimentConfig, dump_yaml
+from gfexp.configbase import Component
+from gfexp.data.config import DataConfig
+from gfexp.data.contract import Preset
+from gfexp.eval.commands import evaluate
+from gfexp.models.config import PlannerConfig
+from gfexp.models.fusion import TINY_PARAMS
+from gfexp.models.planner import build_planner
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    cfg = ExperimentConfig(
+        data=DataConfig(root=str(root / "data"), test_scenes=2, scenario_mix={"free_driving": 1.0}),
+        model=PlannerConfig(fusion=Component(name="gaussian", params=dict(TINY_PARAMS["gaussian"])),
+                            head=Component(name="mlp")),
+    )
+    run = root / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text(dump_yaml(cfg))
+    torch.manual_seed(0)
+    planner = build_planner(cfg.model, Preset.get("tiny"))
+    torch.save({"model": planner.state_dict()}, run / "checkpoint.pt")
+    return run, cfg
+
+
+def test_gfexp_eval_writes_metrics_and_per_scene_rows(run_dir, capsys):
+    run, _ = run_dir
+    assert cli(["eval", str(run), "--split", "test", "--device", "cpu"]) == 0
+    metrics = json.loads((run / "metrics.json").read_text())
+    rows = list(csv.DictReader((run / "scenes.csv").open()))
+    assert metrics["scenes"] == len(rows) == 4  # 2 episodes x 2 tokens
+    assert metrics["scenes_with_prev"] == 2
+    assert 0.0 <= metrics["epdms"] <= 1.0 and 0.0 <= metrics["miou"] <= 1.0
+    assert metrics["epdms"] == pytest.approx(sum(float(r["epdms"]) for r in rows) / len(rows))
+    assert "epdms" in capsys.readouterr().out
+
+
+def test_evaluate_without_human_filter_and_into_another_folder(run_dir, tmp_path):
+    run, cfg = run_dir
+    on = evaluate(cfg, run / "checkpoint.pt", tmp_path / "a", device="cpu")
+    off = evaluate(cfg, run / "checkpoint.pt", tmp_path / "b", human_filter=False, device="cpu")
+    assert off["filtered_scenes"] == 0 and off["epdms"] <= on["epdms"]
+    assert (tmp_path / "b" / "scenes.csv").is_file()
+
+
+def test_unknown_postproc_and_missing_target_exit_2(run_dir, tmp_path, capsys):
+    run, _ = run_dir
+    assert cli(["eval", str(run), "--postproc", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "nope" in err and "smooth" in err  # the registered post-processors are listed
+    assert cli(["eval", str(tmp_path / "missing")]) == 2
