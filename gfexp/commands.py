@@ -10,7 +10,6 @@ Exit status: 0 when every run is done, 1 when a run failed, 2 on bad input (noth
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 
 from gfexp.errors import UserError
@@ -62,10 +61,6 @@ def print_plan(sweep: Sweep, store: Store) -> None:
     print("  " + ", ".join(f"{n} {s}" for s, n in counts.items()))
 
 
-def _sigterm_as_interrupt(signum, frame):  # a polite kill stops as cleanly as Ctrl-C
-    raise KeyboardInterrupt
-
-
 def main(args: argparse.Namespace) -> int:
     sweep = load_sweep(args.sweep)  # every run validated here: nothing has started yet
     store = Store(args.store or sweep.spec.store)
@@ -74,11 +69,7 @@ def main(args: argparse.Namespace) -> int:
         print_plan(sweep, store)
         return 0
     freeze(sweep, store)
-    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
-    try:
-        results = engine.execute(sweep.runs, store)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    results = engine.execute(sweep.runs, store)  # Ctrl-C / SIGTERM: runs stopped, KeyboardInterrupt
     store.rebuild_index()
     failed = [r for r in results if r.state == "failed"]
     for r in failed:

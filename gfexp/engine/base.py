@@ -14,8 +14,10 @@ Runs write their own results into the store (`gfexp.runner`); an engine never ca
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from abc import ABC, abstractmethod
 from collections import deque
@@ -150,15 +152,19 @@ class Engine(ABC):
         queue: deque = deque((r, 0.0) for r in runs)
         active: dict[str, _Active] = {}
         results: dict[str, RunResult] = {}
+        stop = _StopRequest()
         try:
             while queue or active:
                 self._fill(queue, active, store, results, monitor)
                 self._reap(active, store, results, monitor)
+                if stop.requested:
+                    raise KeyboardInterrupt
                 time.sleep(POLL_S)
         except BaseException:  # Ctrl-C or a crash of the sweep process itself: leave a clean store
             self._abort(active, store)
             raise
         finally:
+            stop.restore()
             monitor.close()
             self.teardown()
         return [results[r.id] for r in runs]
@@ -232,6 +238,27 @@ class Engine(ABC):
         self.slots = sorted(self.slots + slots)
 
 
+class _StopRequest:
+    """Ctrl-C (SIGINT) and SIGTERM only set a flag; the schedule loop then stops at a safe point.
+
+    Raising from the signal handler itself could land inside a finalizer, where Python ignores
+    the exception and the sweep would go on."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        self.requested = True
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
 # ---- helpers shared by the engines ----------------------------------------------------------------
 
 
@@ -254,7 +281,6 @@ def die_with_parent() -> None:
     os.setsid()  # own process group: a terminal's Ctrl-C reaches the sweep, which stops runs cleanly
     if sys.platform.startswith("linux"):
         import ctypes
-        import signal
 
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
@@ -262,8 +288,6 @@ def die_with_parent() -> None:
 def describe_exit(code: int) -> str:
     """'' for a runner that exited by itself (its status says how), else how it was ended."""
     if code < 0:
-        import signal
-
         try:
             return f"killed by signal {signal.Signals(-code).name}"
         except ValueError:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import time
 from pathlib import Path
 
@@ -57,9 +58,19 @@ def nan(cfg, run_dir: Path) -> dict[str, float]:
 @JOB.register("gpu_slot")
 @_toy
 def gpu_slot(cfg, run_dir: Path) -> dict[str, float]:
-    """Report how many GPUs the run was given (CUDA_VISIBLE_DEVICES)."""
+    """Report the GPU slot the run was given (CUDA_VISIBLE_DEVICES; -1 for none), after a short nap
+    so that runs overlap."""
+    time.sleep(0.3)
     visible = os.environ.get("CUDA_VISIBLE_DEVICES", "")
-    return {"gpus": len([g for g in visible.split(",") if g])}
+    return {"gpu": float(visible) if visible else -1.0}
+
+
+@JOB.register("suicide")
+@_toy
+def suicide(cfg, run_dir: Path) -> dict[str, float]:
+    """Die the hard way, leaving no status behind (an OOM kill looks like this)."""
+    os.kill(os.getpid(), signal.SIGKILL)
+    return {}
 
 
 @JOB.register("planner_forward")

@@ -26,16 +26,19 @@ def _states(store: Store, sweep) -> dict[str, str]:
 def test_failures_are_recorded_and_the_sweep_goes_on(write_sweep, tmp_path):
     path = write_sweep({**TOY, "variants": {
         "ok": {"train.lr": 0.002}, "raises": {"job": "raise"}, "nan": {"job": "nan"},
-        "ok2": {"train.lr": 0.003}}, "engine": {"jobs": 2}})
+        "killed": {"job": "suicide"}, "ok2": {"train.lr": 0.003}}, "engine": {"jobs": 2}})
     assert cli(["run", str(path), "--no-table"]) == 1
     sweep, store = load_sweep(path), Store(tmp_path / "store")
-    assert _states(store, sweep) == {"ok": "done", "raises": "failed", "nan": "failed", "ok2": "done"}
+    assert _states(store, sweep) == {"ok": "done", "raises": "failed", "nan": "failed",
+                                     "killed": "failed", "ok2": "done"}
     by_variant = {r.axes["variant"]: r.id for r in sweep.runs}
     raised = store.status(by_variant["raises"])
     assert raised["error"] == "RuntimeError: planned failure of seed 0"
     assert "Traceback" in raised["traceback"] and "raise RuntimeError" in raised["traceback"]
     assert store.status(by_variant["nan"])["error"] == "FloatingPointError: metric 'score' is nan"
     assert store.metrics(by_variant["nan"]) is None  # a NaN run leaves no metrics behind
+    killed = store.status(by_variant["killed"])
+    assert killed["error"] == "killed by signal SIGKILL" and "gfexp.runner" in killed["traceback"]
     ok = store.metrics(by_variant["ok"])
     assert ok["score"] == 0.002 * 1000 + 0 + 1  # echo: lr * 1000 + seed / 10 + epochs
     run_dir = store.run_dir(by_variant["ok"])
@@ -118,3 +121,42 @@ def test_two_concurrent_sweeps_on_one_store_never_run_a_run_twice(write_sweep, t
     assert _done_count(Store(tmp_path / "store")) == 4
     starts = collections.Counter(run for run, event in ledger() if event == "start")
     assert sorted(starts.values()) == [1] * 4  # no run started twice, by either process
+
+
+def test_gpu_slots_are_handed_out_one_per_run(write_sweep, tmp_path, monkeypatch):
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "3,5")  # the GPUs this sweep may use
+    path = write_sweep({**TOY, "base": {"job": "gpu_slot"}, "seeds": [0, 1, 2, 3],
+                        "engine": {"jobs": 4}, "resources": {"gpus": 1}})
+    assert cli(["run", str(path)]) == 0
+    store = Store(tmp_path / "store")
+    gpus = sorted(store.metrics(e.id)["gpu"] for e in store.scan())
+    assert set(gpus) <= {3.0, 5.0} and len(set(gpus)) == 2
+    path = write_sweep({**TOY, "base": {"job": "gpu_slot", "seed": 9}, "resources": {"gpus": 0}},
+                       name="cpu.yaml")
+    assert cli(["run", str(path)]) == 0
+    cpu_run = load_sweep(path).runs[0]
+    assert store.metrics(cpu_run.id)["gpu"] == -1.0  # a run without GPUs sees none
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_finished_runs(write_sweep, tmp_path, monkeypatch):
+    monkeypatch.setenv("GFEXP_TEST_SLEEP_S", "0.5")
+    path = write_sweep({**TOY, "base": {"job": "sleep"}, "variants": {"fast": {"job": "echo"},
+                                                                      "slow": {"train.lr": 0.002}},
+                        "seeds": [0, 1]})
+    store = Store(tmp_path / "store")
+    proc = _sweep_process(path)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        states = [e.state for e in store.scan()]
+        if "done" in states and "running" in states:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    entries = list(store.scan())
+    assert {e.state for e in entries} <= {"done", "failed", "pending"}  # nothing left 'running'
+    interrupted = [e for e in entries if e.state == "failed"]
+    assert interrupted and all(e.error == "interrupted" for e in interrupted)
+    done_before = {e.id for e in entries if e.state == "done"}
+    assert done_before and all(store.metrics(i) is not None for i in done_before)
