@@ -94,7 +94,7 @@ def no_collision(geo: SceneGeometry, states: np.ndarray, areas: EgoAreas,
     front = _front_bumper_hits(ego[p, t], ag)
     lateral_fault = areas.multiple_lanes[p, t] | areas.non_drivable[p, t]
     at_fault = ~ego_stopped & (track_stopped | (~behind & (front | lateral_fault)))
-    static = geo.record.agent_types[a] == AgentType.STATIC
+    static = geo.agent_types[a] == AgentType.STATIC
     score = np.where(static, cfg.nc_static_score, 0.0)
     np.minimum.at(nc, p[at_fault], score[at_fault])
     return nc, hits, first
@@ -119,19 +119,21 @@ def time_to_collision(geo: SceneGeometry, states: np.ndarray, areas: EgoAreas, f
     moving = v >= cfg.ttc_min_speed
     ahead_lim, behind_lim = np.deg2rad(cfg.ahead_angle_deg), np.deg2rad(cfg.behind_angle_deg)
     risky = areas.multiple_lanes[:, :n] | areas.non_drivable[:, :n] | areas.in_intersection[:, :n]
-    for k in cfg.ttc_offsets:
-        shift = v * k * cfg.dt
-        proj = base.copy()
-        proj[..., 0] += shift * np.cos(base[..., 2])
-        proj[..., 1] += shift * np.sin(base[..., 2])
-        hits = pairwise_hits(proj, geo.agent_boxes[:, k:k + n], geo.agent_valid[:, k:k + n])
-        hits[:, :, geo.agent_ignored] = False
-        hits &= moving[..., None]
-        hits &= first[:, None, :] > np.arange(n)[None, :, None]  # skip tracks already collided
-        p, t, a = np.nonzero(hits)
-        if len(p) == 0:
-            continue
-        ang = bearing(states[p, t], geo.agent_boxes[a, t + k, :2])
+    ks = np.asarray(cfg.ttc_offsets)
+    # every offset at once: time axis [K * n], ego box at t moved by v t k dt, agents at t + k
+    shift = v[:, None, :] * ks[None, :, None] * cfg.dt  # [P, K, n]
+    proj = np.repeat(base[:, None], len(ks), axis=1)  # [P, K, n, 5]
+    proj[..., 0] += shift * np.cos(base[:, None, :, 2])
+    proj[..., 1] += shift * np.sin(base[:, None, :, 2])
+    agents = np.concatenate([geo.agent_boxes[:, k:k + n] for k in ks], axis=1)
+    valid = np.concatenate([geo.agent_valid[:, k:k + n] for k in ks], axis=1)
+    hits = pairwise_hits(proj.reshape(P, -1, 5), agents, valid).reshape(P, len(ks), n, -1)
+    hits[..., geo.agent_ignored] = False
+    hits &= moving[:, None, :, None]
+    hits &= (first[:, None, :] > np.arange(n)[None, :, None])[:, None]  # skip tracks already collided
+    p, ki, t, a = np.nonzero(hits)
+    if len(p):
+        ang = bearing(states[p, t], geo.agent_boxes[a, t + ks[ki], :2])
         fail = (ang < ahead_lim) | (risky[p, t] & (ang <= behind_lim))
         ttc[p[fail]] = 0.0
     return ttc

@@ -14,6 +14,7 @@ monotone; arc length along parallel lanes is nearly equal, which is all progress
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,6 +99,9 @@ class SceneGeometry:
     agent_boxes: np.ndarray  # [A, T, 5] boxes over the simulated steps (NaN when absent)
     agent_velocity: np.ndarray  # [A, T, 2]
     agent_valid: np.ndarray  # [A, T] bool
+    agent_types: np.ndarray  # [A] AgentType (agents beyond reach are dropped: A <= the record's)
+    all_agent_boxes: np.ndarray  # [A0, T, 5] every agent: the reference's IDM sees far leaders too
+    all_agent_velocity: np.ndarray  # [A0, T, 2]
     agent_ignored: np.ndarray  # [A] bool: already overlapping the logged ego at t = 0
 
     @property
@@ -109,14 +113,16 @@ def build_geometry(record: SceneRecord, cfg: ScorerConfig, reach: float = np.inf
     """Precompute the map and agent geometry of one scene.
 
     Args:
-        reach: metres around the current ego position that any simulated box can reach; lanes
-            entirely beyond it are left out (they cannot be touched), which keeps big maps cheap.
+        reach: metres around the current ego position that any simulated box can reach; lanes and
+            agents entirely beyond it are left out (they cannot be touched), which keeps big maps
+            and dense traffic cheap.
     """
     lanes = record.map.lanes
-    ids = sorted(lid for lid in lanes if _within(lanes[lid].centerline, record.ego_pose[:2], reach))
+    ego_xy = record.ego_pose[:2]
+    ids = sorted(lid for lid in lanes if _within(lanes[lid].centerline, ego_xy, reach))
     index = {lid: i for i, lid in enumerate(ids)}
-    polys = [lanes[i].polygon() for i in ids]
-    for g in polys + [record.map.drivable] + list(record.map.intersections):
+    polys, lines = zip(*[_lane_shapes(lanes[i]) for i in ids]) if ids else ((), ())
+    for g in [record.map.drivable] + list(record.map.intersections):
         shapely.prepare(g)
     in_int = np.array([lanes[i].in_intersection for i in ids], bool)
     on_route = np.zeros(len(ids), bool)
@@ -126,18 +132,56 @@ def build_geometry(record: SceneRecord, cfg: ScorerConfig, reach: float = np.inf
     path_xy, speed = route_path(record)
     zones, zone_light = _red_zones(record, cfg)
     steps = slice(CURRENT_INDEX, CURRENT_INDEX + cfg.horizon_steps + 1)
-    boxes = record.agent_boxes[:, steps]
+    keep = _agents_within(record.agent_boxes[:, steps], ego_xy, reach)
+    boxes = record.agent_boxes[keep, steps]
     valid = ~np.isnan(boxes).any(-1)
     path = Polyline(path_xy)
     return SceneGeometry(
-        record=record, lane_ids=ids, lane_polys=polys,
-        lane_bounds=shapely.bounds(polys).reshape(-1, 4),
-        lane_lines=[Polyline(lanes[i].centerline) for i in ids], lane_in_intersection=in_int,
-        on_route=on_route, conflict=_conflict_matrix(record, ids, index, in_int),
+        record=record, lane_ids=ids, lane_polys=list(polys),
+        lane_bounds=shapely.bounds(list(polys)).reshape(-1, 4), lane_lines=list(lines),
+        lane_in_intersection=in_int, on_route=on_route, conflict=_conflict_matrix(record, ids, index, in_int),
         path=path, path_speed=np.interp(path.s, *speed), red_zones=zones, red_zone_light=zone_light,
-        agent_boxes=boxes, agent_velocity=record.agent_velocity[:, steps], agent_valid=valid,
+        agent_boxes=boxes, agent_velocity=record.agent_velocity[keep, steps], agent_valid=valid,
+        agent_types=record.agent_types[keep], all_agent_boxes=record.agent_boxes[:, steps],
+        all_agent_velocity=record.agent_velocity[:, steps],
         agent_ignored=_initially_overlapping(record, boxes[:, 0], valid[:, 0]),
     )
+
+
+_LANE_CACHE: dict[bytes, tuple] = {}  # the tokens of an episode share their map: build lanes once
+_LANE_CACHE_SIZE = 4096
+
+
+def _lane_key(lane, *extra) -> bytes:
+    h = hashlib.blake2b(np.ascontiguousarray(lane.centerline, np.float64).tobytes(), digest_size=16)
+    h.update(repr((lane.id, lane.width) + extra).encode())
+    return h.digest()
+
+
+def _cached(key: bytes, build):
+    if key not in _LANE_CACHE:
+        if len(_LANE_CACHE) >= _LANE_CACHE_SIZE:
+            _LANE_CACHE.pop(next(iter(_LANE_CACHE)))
+        _LANE_CACHE[key] = build()
+    return _LANE_CACHE[key]
+
+
+def _lane_shapes(lane) -> tuple:
+    """(prepared polygon, Polyline) of a lane, cached by its content."""
+    def build():
+        poly = lane.polygon()
+        shapely.prepare(poly)
+        return poly, Polyline(lane.centerline)
+
+    return _cached(_lane_key(lane), build)
+
+
+def _agents_within(boxes: np.ndarray, centre: np.ndarray, reach: float) -> np.ndarray:
+    """[A] bool: agents whose box centre comes within `reach` (+ their size) of `centre` at some step."""
+    if not np.isfinite(reach) or len(boxes) == 0:
+        return np.ones(len(boxes), bool)
+    d = np.hypot(boxes[..., 0] - centre[0], boxes[..., 1] - centre[1]) - np.hypot(boxes[..., 3], boxes[..., 4])
+    return np.nanmin(np.where(np.isnan(d), np.inf, d), axis=1) <= reach
 
 
 def _within(line: np.ndarray, centre: np.ndarray, reach: float) -> bool:
@@ -218,11 +262,15 @@ def _red_zones(record: SceneRecord, cfg: ScorerConfig) -> tuple[list, np.ndarray
             lane = record.map.lanes.get(lid)
             if lane is None:
                 continue
-            line = shapely.LineString(lane.centerline)
-            head = substring(line, 0.0, min(cfg.red_light_zone_m, line.length))
-            zones.append(head.buffer(lane.width / 2, cap_style="flat"))
+            zones.append(_cached(_lane_key(lane, "red", cfg.red_light_zone_m), lambda: _zone(lane, cfg)))
             rows.append(row)
     return zones, np.array(rows, int)
+
+
+def _zone(lane, cfg: ScorerConfig):
+    line = shapely.LineString(lane.centerline)
+    head = substring(line, 0.0, min(cfg.red_light_zone_m, line.length))
+    return head.buffer(lane.width / 2, cap_style="flat")
 
 
 def _initially_overlapping(record: SceneRecord, boxes0: np.ndarray, valid0: np.ndarray) -> np.ndarray:

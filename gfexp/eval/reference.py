@@ -74,8 +74,8 @@ def _obstacles(geo: SceneGeometry, frame: PathFrame, offsets: np.ndarray, cfg: R
         rear [Q, T, A + Z] arc length of each blocker's rear edge (inf when not blocking);
         vel [Q, T, A + Z] its speed along the path.
     """
-    boxes = geo.agent_boxes[:, :steps + 1]  # [A, T, 5]
-    valid = geo.agent_valid[:, :steps + 1]
+    boxes = geo.all_agent_boxes[:, :steps + 1]  # [A, T, 5]
+    valid = ~np.isnan(boxes).any(-1)
     A, T = boxes.shape[:2]
     s, lat, h = frame.project(np.nan_to_num(boxes[..., :2]))
     dh = wrap_angle(np.nan_to_num(boxes[..., 2]) - h)
@@ -84,7 +84,7 @@ def _obstacles(geo: SceneGeometry, frame: PathFrame, offsets: np.ndarray, cfg: R
     reach = PACIFICA.width / 2 + cfg.corridor_margin + np.nan_to_num(half_lat)
     blocking = (np.abs(lat[None] - offsets[:, None, None]) < reach[None]) & valid[None]  # [Q, A, T]
     rear = np.where(blocking, (s - np.nan_to_num(half_lon))[None], np.inf)
-    vx, vy = np.nan_to_num(geo.agent_velocity[:, :steps + 1]).transpose(2, 0, 1)
+    vx, vy = np.nan_to_num(geo.all_agent_velocity[:, :steps + 1]).transpose(2, 0, 1)
     vel = vx * np.cos(h) + vy * np.sin(h)
     stop_s = _red_stop_lines(geo, frame, steps)  # [T, Z]
     rear = np.concatenate([rear.transpose(0, 2, 1),
