@@ -36,7 +36,7 @@ class IDMParams:
     lat_accel: float = 2.5  # lateral acceleration allowed on curves, m/s^2
     yaw_rate: float = 0.7  # yaw rate allowed on curves, rad/s
     margin: float = 0.4  # corridor half width = vehicle half width + margin, m
-    lookahead: int = 50  # corridor length in samples (DS each)
+    lookahead: int = 80  # corridor length in samples (DS each): IDM needs s* ~ 80 m at 14 m/s
 
 
 # ---- paths ------------------------------------------------------------------------------------
@@ -298,7 +298,7 @@ def corridor_accel(c: Corridors, rows: np.ndarray, s: np.ndarray, v: np.ndarray,
     lim = width[ii] / 2 + p.margin + discs.r[dd]
     inside = ((corr - discs.xy[dd][:, None]) ** 2).sum(-1) < lim[:, None] ** 2
     hit = inside.any(axis=1)
-    ii, dd, inside = ii[hit], dd[hit], inside[hit]
+    ii, dd, inside, corr = ii[hit], dd[hit], inside[hit], corr[hit]
     if len(ii) == 0:
         return acc
     k = inside.argmax(axis=1)
