@@ -15,7 +15,7 @@ import sys
 from gfexp.errors import UserError
 from gfexp.registry import ENGINE
 from gfexp.store import Store
-from gfexp.sweep import CODE_VERSION, Sweep, load_sweep
+from gfexp.sweep import CODE_VERSION, Sweep, level_label, load_sweep
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,7 +55,7 @@ def print_plan(sweep: Sweep, store: Store) -> None:
     states = {r.id: store.state(r.id) if store.run_dir(r.id).is_dir() else "new" for r in sweep.runs}
     print(f"sweep {sweep.name}: {len(sweep.runs)} runs, store {store.root}")
     for run in sweep.runs:
-        over = " ".join(f"{k}={v}" for k, v in run.overrides.items())
+        over = " ".join(f"{k}={level_label(v)}" for k, v in run.overrides.items())
         print(f"  {run.id}  {states[run.id]:<8} {over}")
     counts = {s: list(states.values()).count(s) for s in dict.fromkeys(states.values())}
     print("  " + ", ".join(f"{n} {s}" for s, n in counts.items()))

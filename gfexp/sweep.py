@@ -198,7 +198,7 @@ def _axes(spec: SweepSpec, base: dict, file: str | None):
     """Every axis with its levels, and the filtered product of choices (one tuple per run)."""
     per_axis: list[list[Choice]] = []
     for key, values in spec.grid.items():
-        _check_key_owner(key, spec, file)
+        _check_not_seed(key, file)
         _nonempty(values, f"grid.{key}", file)
         per_axis.append([(key, level_label(v), {key: v}) for v in values])
     for name, block in spec.zip.items():
@@ -246,7 +246,7 @@ def _zip_axis(name: str, block: dict[str, list[Any]], file: str | None) -> list[
     return choices
 
 
-def _check_key_owner(key: str, spec: SweepSpec, file: str | None) -> None:
+def _check_not_seed(key: str, file: str | None) -> None:
     if key in ("seed", "train.seed"):
         raise UserError("seeds are set with the `seeds:` list, not a grid", file=file, key=f"grid.{key}")
 
