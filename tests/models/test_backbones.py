@@ -10,6 +10,15 @@ from gfexp.models.backbones import ResNet18, ResNet34, TinyCNN, build_backbone
 from gfexp.registry import BACKBONE
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One intra-op thread: as fast on these sizes, and no OpenMP spin-waits on contended CPUs."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def n_params(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 

@@ -21,6 +21,16 @@ TINY_PARAMS = {  # as gfexp.models.fusion.TINY_PARAMS, with dropout off so the l
 }
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Small tensors: one intra-op thread is as fast, and far faster when the CPUs are contended
+    (OpenMP threads spin-wait for each other)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def batch(n: int = 2, seed: int = 0) -> Features:
     return Features.collate([random_sample(TINY, seed=seed + i, token=f"s{i}")[0] for i in range(n)])
 
