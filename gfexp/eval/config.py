@@ -76,6 +76,7 @@ class ReferenceConfig(Strict):
     idm_accel_max: float = 1.5  # m/s^2
     idm_decel_max: float = 3.0  # m/s^2
     idm_exponent: float = 4.0
+    map_radius: float = 100.0  # m: agents farther than this from the ego at every step are ignored
     # gfexp choice: our maps give turns the road's speed limit, so without a curvature cap the
     # reference takes every turn at full speed; PDM-Closed relies on the map's lower limits there.
     curve_lat_accel: float | None = 3.0  # m/s^2; None disables the cap

@@ -298,10 +298,15 @@ def ego_areas(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> EgoA
     P, T = boxes.shape[:2]
     corners = box_corners(boxes).reshape(-1, 4, 2)  # [PT, 4, 2]
     centre = boxes[..., :2].reshape(-1, 2)
-    drivable = geo.record.map.drivable
-    on_drivable = shapely.intersects_xy(drivable, corners[..., 0].ravel(), corners[..., 1].ravel())
     pts = np.concatenate([corners, centre[:, None]], axis=1)  # [PT, 5, 2], centre last
     touched = _in_lanes(geo, pts.reshape(-1, 2)).reshape(P * T, 5, -1)  # [PT, 5, L]
+    # lanes are drivable (NAVSIM counts lanes' roadblocks as drivable); ask the drivable
+    # polygon only about corners in no lane, which saves most point-in-polygon tests
+    on_drivable = touched[:, :4].any(-1).reshape(-1)  # [PT * 4]
+    ask = np.nonzero(~on_drivable)[0]
+    if len(ask):
+        flat = corners.reshape(-1, 2)[ask]
+        on_drivable[ask] = shapely.intersects_xy(geo.record.map.drivable, flat[:, 0], flat[:, 1])
     lanes_any = touched.any(1).astype(float)
     multiple = ((lanes_any @ geo.conflict) * lanes_any).sum(-1) > 0
     centre_in = touched[:, 4]

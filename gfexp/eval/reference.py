@@ -75,6 +75,9 @@ def _obstacles(geo: SceneGeometry, frame: PathFrame, offsets: np.ndarray, cfg: R
         vel [Q, T, A + Z] its speed along the path.
     """
     boxes = geo.all_agent_boxes[:, :steps + 1]  # [A, T, 5]
+    ego = geo.record.ego_pose[:2]
+    near = np.hypot(boxes[..., 0] - ego[0], boxes[..., 1] - ego[1]) <= cfg.map_radius
+    boxes = boxes[near.any(-1)]  # NaN compares False: absent steps never count as near
     valid = ~np.isnan(boxes).any(-1)
     A, T = boxes.shape[:2]
     s, lat, h = frame.project(np.nan_to_num(boxes[..., :2]))
@@ -84,7 +87,7 @@ def _obstacles(geo: SceneGeometry, frame: PathFrame, offsets: np.ndarray, cfg: R
     reach = PACIFICA.width / 2 + cfg.corridor_margin + np.nan_to_num(half_lat)
     blocking = (np.abs(lat[None] - offsets[:, None, None]) < reach[None]) & valid[None]  # [Q, A, T]
     rear = np.where(blocking, (s - np.nan_to_num(half_lon))[None], np.inf)
-    vx, vy = np.nan_to_num(geo.all_agent_velocity[:, :steps + 1]).transpose(2, 0, 1)
+    vx, vy = np.nan_to_num(geo.all_agent_velocity[near.any(-1), :steps + 1]).transpose(2, 0, 1)
     vel = vx * np.cos(h) + vy * np.sin(h)
     stop_s = _red_stop_lines(geo, frame, steps)  # [T, Z]
     rear = np.concatenate([rear.transpose(0, 2, 1),
@@ -97,20 +100,34 @@ def _obstacles(geo: SceneGeometry, frame: PathFrame, offsets: np.ndarray, cfg: R
 
 
 def _red_stop_lines(geo: SceneGeometry, frame: PathFrame, steps: int) -> np.ndarray:
-    """[T, Z] arc length of the entry of each light-governed lane on the path while red, else inf."""
+    """[T, Z] arc length of the entry of each light-governed lane on the path while red, else inf.
+
+    A lane is on the path when both its entry and its point 5 m in lie within half a lane width
+    of the path: connectors that share our entry but turn elsewhere keep their own light.
+    """
     rec = geo.record
-    out = []
+    rows, lanes = [], []
     for row, light in enumerate(rec.map.lights):
         for lid in light.lane_ids:
-            lane = rec.map.lanes.get(lid)
-            if lane is None:
-                continue
-            s, lat, _ = frame.project(np.asarray(lane.centerline[:1], float))
-            if abs(lat[0]) > lane.width / 2:  # this connector's entry is not on our path
-                continue
-            red = rec.light_states[row, CURRENT_INDEX:CURRENT_INDEX + steps + 1] == LightState.RED
-            out.append(np.where(red, s[0], np.inf))
-    return np.stack(out, -1) if out else np.full((steps + 1, 0), np.inf)
+            if lid in rec.map.lanes:
+                rows.append(row)
+                lanes.append(rec.map.lanes[lid])
+    if not lanes:
+        return np.full((steps + 1, 0), np.inf)
+    probes = np.stack([_point_along(lane.centerline, d) for lane in lanes for d in (0.0, 5.0)])
+    s, lat, _ = frame.project(probes)
+    half = np.repeat([lane.width / 2 for lane in lanes], 2)
+    on_path = (np.abs(lat) <= half).reshape(-1, 2).all(-1)
+    states = rec.light_states[np.asarray(rows)[on_path], CURRENT_INDEX:CURRENT_INDEX + steps + 1]
+    return np.where(states.T == LightState.RED, s[::2][on_path][None], np.inf)
+
+
+def _point_along(line: np.ndarray, dist: float) -> np.ndarray:
+    """The point `dist` metres along a polyline [K, 2] (its end if shorter)."""
+    seg = np.hypot(*np.diff(line, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    d = min(dist, s[-1])
+    return np.array([np.interp(d, s, line[:, 0]), np.interp(d, s, line[:, 1])])
 
 
 def idm_rollout(s0: np.ndarray, v0: np.ndarray, target, rear: np.ndarray, vel: np.ndarray,
