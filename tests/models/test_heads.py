@@ -119,7 +119,7 @@ def test_agent_head_boxes_and_loss():
     assert boxes[..., :2].abs().max() <= 32 and boxes[..., 2].abs().max() <= math.pi
     losses = head.loss(boxes, logits, targets())
     sum(losses.values()).backward()
-    assert head.queries.grad.abs().sum() > 0
+    assert head.decoder.query.grad.abs().sum() > 0
 
 
 def brute_force_map(g: GaussianSet, b: int, xy: np.ndarray, *, opacity_in_background=False) -> np.ndarray:

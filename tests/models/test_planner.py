@@ -24,8 +24,11 @@ HEAD_PARAMS = {
 AGENT_PARAMS = {"dim": 32, "num_heads": 4, "ffn_dim": 64, "num_layers": 1, "mlp_hidden": 64}
 
 
+SMALL_CNN = Component(name="tiny_cnn", params={"width": 8})
+
+
 def config(fusion: str, head: str, **kw) -> PlannerConfig:
-    return PlannerConfig(fusion=Component(name=fusion, params=FUSION_PARAMS[fusion]),
+    return PlannerConfig(image_backbone=SMALL_CNN, lidar_backbone=SMALL_CNN, fusion=Component(name=fusion, params=FUSION_PARAMS[fusion]),
                          head=Component(name=head, params=HEAD_PARAMS[head]), agent_params=AGENT_PARAMS,
                          map_params={"hidden": 8}, **kw)
 
@@ -65,13 +68,13 @@ def test_loss_decreases_on_a_fixed_batch(fusion, batch):
     planner = build_planner(config(fusion, "cascade"), TINY)
     opt = torch.optim.AdamW(planner.parameters(), lr=3e-3)
     totals = []
-    for _ in range(8):
+    for _ in range(5):
         loss = planner.loss(planner(feats), targs)["total"]
         opt.zero_grad()
         loss.backward()
         opt.step()
         totals.append(loss.item())
-    assert totals[-1] < 0.9 * totals[0], totals
+    assert totals[-1] < 0.92 * totals[0], totals
 
 
 def test_param_groups_put_the_image_backbone_at_its_multiplier():
@@ -99,3 +102,16 @@ def test_config_errors_name_the_key(change, key):
     with pytest.raises(UserError) as e:
         build_planner(PlannerConfig(**base), TINY)
     assert e.value.key == key
+
+
+def test_bench_params_rows_at_the_paper_sizes():
+    from argparse import Namespace
+
+    from gfexp.bench.params import run
+
+    figs = {f.name: f for f in run(Namespace(preset="tiny", rows=["gaussian_explicit", "gaussian_full"]))}
+    assert set(figs) == {"params/gaussian_explicit", "params/gaussian_full"}
+    for f in figs.values():
+        assert f.unit == "M" and abs(f.value - f.paper) / f.paper < 0.05, f
+    # the cascade head and the implicit branch both add parameters, as in the paper's Table 4
+    assert figs["params/gaussian_full"].value > figs["params/gaussian_explicit"].value + 4

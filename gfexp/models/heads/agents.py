@@ -16,7 +16,7 @@ from torch import nn
 
 from gfexp.configbase import Strict
 from gfexp.data.contract import AGENT_DIM, LIDAR_RANGE_M, Targets
-from gfexp.models.heads.base import TokenMemory, mlp
+from gfexp.models.heads.base import QueryDecoder, TokenMemory, mlp
 from gfexp.models.losses import agent_loss
 from gfexp.models.repr import ReprSpec, SceneRepr
 
@@ -44,15 +44,14 @@ class AgentHead(nn.Module):
         p = params
         self.params = p
         self.memory = TokenMemory(spec.dim, p.dim, pos_embed=p.token_pos_embed)
-        self.queries = nn.Parameter(torch.randn(1, p.num_queries, p.dim) * 0.02)
-        layer = nn.TransformerDecoderLayer(p.dim, p.num_heads, p.ffn_dim, 0.0, batch_first=True)
-        self.decoder = nn.TransformerDecoder(layer, p.num_layers)
+        self.decoder = QueryDecoder(p.dim, p.num_heads, p.ffn_dim, p.num_layers, num_queries=p.num_queries,
+                                    status_token=False)
         self.box = mlp(p.dim, p.mlp_hidden, AGENT_DIM)
         self.logit = nn.Linear(p.dim, 1)
 
     def forward(self, repr: SceneRepr) -> tuple[torch.Tensor, torch.Tensor]:
         mem = self.memory(repr)
-        q = self.decoder(self.queries.expand(mem.shape[0], -1, -1).to(mem.dtype), mem)
+        q = self.decoder(mem, repr.status)  # [B, Q, dim]
         raw = self.box(q)
         xy = torch.tanh(raw[..., 0:2]) * LIDAR_RANGE_M
         heading = torch.tanh(raw[..., 2:3]) * math.pi

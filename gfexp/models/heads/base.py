@@ -93,6 +93,31 @@ class TokenMemory(nn.Module):
         return mem
 
 
+class QueryDecoder(nn.Module):
+    """TransFuser's query decoder: learned queries cross-attend, through a transformer decoder, to the
+    memory plus an optional ego-status token (Linear(8 -> dim), appended to the keys).
+
+    Args:
+        dim, num_heads, ffn_dim, num_layers, dropout: the decoder (TransFuser: 256, 8, 1024, 3, 0).
+        num_queries: learned queries (1 for the ego trajectory).
+        status_token: append the status token to the keys.
+    """
+
+    def __init__(self, dim: int, num_heads: int, ffn_dim: int, num_layers: int, dropout: float = 0.0, *,
+                 num_queries: int = 1, status_token: bool = True):
+        super().__init__()
+        self.status = status_encoder(dim) if status_token else None
+        self.query = nn.Parameter(torch.randn(1, num_queries, dim) * 0.02)
+        layer = nn.TransformerDecoderLayer(dim, num_heads, ffn_dim, dropout, batch_first=True)
+        self.decoder = nn.TransformerDecoder(layer, num_layers)
+
+    def forward(self, mem: torch.Tensor, status: torch.Tensor) -> torch.Tensor:
+        """mem [B, N, dim], status [B, 8] -> decoded queries [B, num_queries, dim]."""
+        if self.status is not None:
+            mem = torch.cat([mem, self.status(status.to(mem.dtype))[:, None]], dim=1)
+        return self.decoder(self.query.expand(mem.shape[0], -1, -1).to(mem.dtype), mem)
+
+
 class Head(nn.Module, ABC):
     """A planning head: SceneRepr -> trajectory (+ candidates and scores), and its own loss.
 

@@ -2,7 +2,7 @@
 
 Per stage, for every anchor trajectory A [T, 2]:
 
-    F_query = Embedding(A) (+ ego status)                        Eq. 6
+    F_query = Embedding(A) (+ ego query)                         Eq. 6
     F_A = CrossAttn(F_query, tokens nearest to A's waypoints)     Eq. 6, "Gaussian spatial attention"
     F_o = CrossAttn(F_A, all tokens)                              Eq. 7, "Gaussian cross attention"
     tau = MLP(F_o) + A   (heading = tanh * pi), score = MLP(F_o)  Eq. 7
@@ -17,6 +17,7 @@ x 12. Inference: the candidate of the last stage with the highest score.
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -26,7 +27,7 @@ from torch import nn
 from gfexp.configbase import Strict
 from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM, POSE_INTERVAL_S, Targets
 from gfexp.errors import UserError
-from gfexp.models.heads.base import Head, TokenMemory, mlp, poses_from_raw, sine_embed, status_encoder
+from gfexp.models.heads.base import Head, QueryDecoder, TokenMemory, mlp, poses_from_raw, sine_embed, status_encoder
 from gfexp.models.losses import l1_loss, sigmoid_focal_loss
 from gfexp.models.repr import PlannerOutput, ReprSpec, SceneRepr
 from gfexp.registry import HEAD
@@ -42,7 +43,12 @@ class CascadeHeadParams(Strict):
     ffn_dim: int = 1024  # UNVERIFIED: FFN after the two attentions, and the hidden width of the MLPs
     dropout: float = 0.0
     top_m: int = Field(4, ge=1)  # UNVERIFIED: nearest tokens per waypoint (Euclidean distance)
-    status_injection: bool = True  # UNVERIFIED: ego status embedding added to each anchor query
+    # UNVERIFIED: what is added to every anchor query. "decoder": TransFuser's ego query decoded over
+    # the tokens plus a status token (DiffusionDrive keeps that decoder and cross-attends to its ego
+    # query); "status": Linear(status) only; "none". Default "decoder": it also matches Table 4's
+    # parameter step from the mlp head to the cascade (+4.1M at the paper preset; see bench params).
+    ego: Literal["decoder", "status", "none"] = "decoder"
+    ego_layers: int = Field(3, ge=1)  # decoder layers of the "decoder" ego query (TransFuser: 3)
     detach_between_stages: bool = True  # UNVERIFIED: next stage's anchor is tau.detach() (as DD)
     token_pos_embed: bool = True  # UNVERIFIED: sinusoidal BEV position added to the keys
     focal_gamma: float = 2.0  # DD
@@ -125,7 +131,7 @@ class CascadeHead(Head):
 
     def __init__(self, spec: ReprSpec, *, anchors: torch.Tensor | None = None, stages: int = 2,
                  num_anchors: int = 20, dim: int = 256, num_heads: int = 8, ffn_dim: int = 1024,
-                 dropout: float = 0.0, top_m: int = 4, status_injection: bool = True,
+                 dropout: float = 0.0, top_m: int = 4, ego: str = "decoder", ego_layers: int = 3,
                  detach_between_stages: bool = True, token_pos_embed: bool = True,
                  focal_gamma: float = 2.0, focal_alpha: float = 0.25, cls_weight: float = 10.0,
                  reg_weight: float = 8.0, trajectory_weight: float = 12.0):
@@ -142,13 +148,19 @@ class CascadeHead(Head):
         self.focal = dict(gamma=focal_gamma, alpha=focal_alpha)
         self.weights = dict(cls=cls_weight, reg=reg_weight, trajectory=trajectory_weight)
         self.memory = TokenMemory(spec.dim, dim, pos_embed=token_pos_embed)
-        self.status = status_encoder(dim) if status_injection else None
+        self.ego_mode = ego
+        if ego == "decoder":
+            self.ego = QueryDecoder(dim, num_heads, ffn_dim, ego_layers, dropout)
+        elif ego == "status":
+            self.ego = status_encoder(dim)
+        else:
+            self.ego = None
         self.stages = nn.ModuleList(CascadeStage(dim, num_heads, ffn_dim, top_m, dropout)
                                     for _ in range(stages))
 
     def forward(self, repr: SceneRepr) -> PlannerOutput:
         mem = self.memory(repr)
-        status = self.status(repr.status.to(mem.dtype)) if self.status is not None else None
+        status = self.ego_feature(mem, repr.status)
         anchor = self.anchors.expand(mem.shape[0], -1, -1, -1)
         stages = []
         for stage in self.stages:
@@ -159,6 +171,14 @@ class CascadeHead(Head):
         best = score.argmax(dim=-1)
         traj = tau[torch.arange(tau.shape[0], device=tau.device), best]
         return PlannerOutput(trajectory=traj, candidates=tau, scores=score, stages=stages)
+
+    def ego_feature(self, mem: torch.Tensor, status: torch.Tensor) -> torch.Tensor | None:
+        """What every anchor query gets added: [B, dim], or None for `ego="none"`."""
+        if self.ego_mode == "decoder":
+            return self.ego(mem, status)[:, 0]
+        if self.ego_mode == "status":
+            return self.ego(status.to(mem.dtype))
+        return None
 
     def positive_mode(self, gt: torch.Tensor) -> torch.Tensor:
         """Index of the anchor nearest to the ground truth by mean L2 over the poses; gt [B, T, 3] -> [B]."""

@@ -8,11 +8,10 @@ an ego-status token; an MLP maps the decoded query to 8 poses (heading = tanh * 
 from __future__ import annotations
 
 import torch
-from torch import nn
 
 from gfexp.configbase import Strict
 from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM, Targets
-from gfexp.models.heads.base import Head, TokenMemory, mlp, poses_from_raw, status_encoder
+from gfexp.models.heads.base import Head, QueryDecoder, TokenMemory, mlp, poses_from_raw
 from gfexp.models.losses import l1_loss
 from gfexp.models.repr import PlannerOutput, ReprSpec, SceneRepr
 from gfexp.registry import HEAD
@@ -45,18 +44,11 @@ class MLPHead(Head):
         super().__init__(spec)
         self.trajectory_weight = trajectory_weight
         self.memory = TokenMemory(spec.dim, dim, pos_embed=token_pos_embed)
-        self.status = status_encoder(dim) if status_token else None
-        self.query = nn.Parameter(torch.zeros(1, 1, dim))
-        nn.init.normal_(self.query, std=0.02)
-        layer = nn.TransformerDecoderLayer(dim, num_heads, ffn_dim, dropout, batch_first=True)
-        self.decoder = nn.TransformerDecoder(layer, num_layers)
+        self.ego = QueryDecoder(dim, num_heads, ffn_dim, num_layers, dropout, status_token=status_token)
         self.traj = mlp(dim, mlp_hidden, NUM_FUTURE_POSES * POSE_DIM)
 
     def forward(self, repr: SceneRepr) -> PlannerOutput:
-        mem = self.memory(repr)  # [B, N, dim]
-        if self.status is not None:
-            mem = torch.cat([mem, self.status(repr.status.to(mem.dtype))[:, None]], dim=1)  # + status token
-        q = self.decoder(self.query.expand(mem.shape[0], -1, -1).to(mem.dtype), mem)  # [B, 1, dim]
+        q = self.ego(self.memory(repr), repr.status)  # [B, 1, dim]
         raw = self.traj(q[:, 0]).view(-1, NUM_FUTURE_POSES, POSE_DIM)
         return PlannerOutput(trajectory=poses_from_raw(raw))
 

@@ -1,0 +1,374 @@
+"""Training: `TrainConfig` (the `train:` block), the loop, checkpoints with exact resume, `gfexp train`.
+
+    result = train(cfg.model, cfg.train, cfg.data, Path("results/runs/x"))   # or an in-memory Dataset
+
+The loop follows DiffusionDrive's recipe (REFERENCE §1.6), which GaussianFusion matches: AdamW,
+lr 6e-4 (image backbone x 0.5), weight decay 1e-4, linear warm-up then cosine to min_lr, stepped per
+iteration. AMP (autocast) runs on CUDA only. Every `checkpoint_every` epochs the model, optimizer,
+schedule, RNG states, epoch, step and loss history are written atomically to `checkpoint.pt` (and
+linked as `last_good.pt`); a run started again in the same folder resumes from it and ends with the
+same weights as an uninterrupted run (on CPU), because the data order of each epoch is a pure
+function of (seed, epoch) and the RNG states are restored. A non-finite loss stops the run with a
+`RunFailure` naming the step, before the bad update is applied, so the last checkpoint stays good.
+All checkpoint entries are tensors or plain types: `torch.load(path, weights_only=True)` reads them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import Field
+from torch.utils.data import DataLoader, Dataset
+
+from gfexp.configbase import Strict
+from gfexp.data.config import DataConfig
+from gfexp.data.contract import Preset, collate
+from gfexp.errors import RunFailure, UserError
+from gfexp.models.config import PlannerConfig
+from gfexp.models.planner import Planner, build_planner
+from gfexp.progress import progress
+
+CHECKPOINT = "checkpoint.pt"
+LAST_GOOD = "last_good.pt"
+LOG = "train_log.jsonl"
+
+
+class TrainConfig(Strict):
+    """The `train:` block. Defaults are the paper's / DiffusionDrive's; UNVERIFIED ones are labelled."""
+
+    epochs: int = Field(50, ge=1)  # paper: 50
+    batch_size: int = Field(64, ge=1)  # UNVERIFIED: DD uses 64 per GPU (x 8 GPUs)
+    lr: float = Field(6e-4, gt=0)  # paper / DD max lr
+    weight_decay: float = Field(1e-4, ge=0)  # paper / DD
+    warmup_epochs: int = Field(3, ge=0)  # UNVERIFIED: DD's WarmupCosLR uses 3
+    min_lr: float = Field(1e-6, ge=0)  # UNVERIFIED: DD
+    grad_clip: float | None = Field(None, gt=0)  # max grad norm; None = off (NAVSIM/DD default)
+    amp: bool = True  # autocast on CUDA (DD trains 16-mixed); ignored on CPU
+    amp_dtype: Literal["bfloat16", "float16"] = "bfloat16"  # float16 adds a GradScaler
+    image_lr_mult: float = Field(0.5, gt=0)  # DD: image encoder at lr x 0.5
+    max_steps_per_epoch: int | None = Field(None, ge=1)  # cap for smoke runs
+    seed: int = 0
+    num_workers: int = Field(0, ge=0)  # loader processes; does not change results
+    checkpoint_every: int = Field(1, ge=1)  # epochs between checkpoints (the last epoch always saves)
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    checkpoint: Path
+    epochs_done: int
+    steps: int
+    history: list[dict[str, float]] = field(default_factory=list)  # per epoch: mean of every loss term
+
+    @property
+    def final_loss(self) -> float:
+        return self.history[-1]["total"] if self.history else math.nan
+
+
+class WarmupCosine:
+    """Per-step learning rate: linear warm-up to `lr`, then cosine to `min_lr` (DD's WarmupCosLR).
+
+    Each param group carries `lr_mult`; its lr is the schedule times that multiplier.
+    """
+
+    def __init__(self, optimizer: torch.optim.Optimizer, *, lr: float, min_lr: float, warmup_steps: int,
+                 total_steps: int):
+        self.optimizer, self.lr, self.min_lr = optimizer, lr, min_lr
+        self.warmup_steps, self.total_steps = warmup_steps, max(total_steps, 1)
+        self.step_count = 0
+        self._apply()
+
+    def lr_at(self, step: int) -> float:
+        if step < self.warmup_steps:
+            return self.lr * (step + 1) / self.warmup_steps
+        span = max(self.total_steps - self.warmup_steps, 1)
+        progress_ = min((step - self.warmup_steps) / span, 1.0)
+        return self.min_lr + (self.lr - self.min_lr) * 0.5 * (1 + math.cos(math.pi * progress_))
+
+    def _apply(self) -> None:
+        lr = self.lr_at(self.step_count)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr * group.get("lr_mult", 1.0)
+
+    def step(self) -> None:
+        self.step_count += 1
+        self._apply()
+
+    def state_dict(self) -> dict:
+        return {"step_count": self.step_count}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.step_count = int(state["step_count"])
+        self._apply()
+
+
+# ---- seeding and RNG state -------------------------------------------------------------------
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def rng_state() -> dict:
+    """All RNG states as tensors and plain types (loadable with weights_only=True)."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "python": random.getstate(),
+        "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                  "has_gauss": int(has_gauss), "cached": float(cached)},
+    }
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    if state["cuda"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached"]))
+
+
+# ---- checkpoints -----------------------------------------------------------------------------
+
+
+def save_checkpoint(run_dir: Path, payload: dict) -> Path:
+    """Write `checkpoint.pt` atomically (tmp + os.replace), then point `last_good.pt` at it."""
+    path = run_dir / CHECKPOINT
+    tmp = run_dir / f".{CHECKPOINT}.tmp"
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    link = run_dir / f".{LAST_GOOD}.tmp"
+    if link.exists():
+        link.unlink()
+    try:
+        os.link(path, link)  # a hard link: no second copy of the weights on disk
+    except OSError:
+        torch.save(payload, link)
+    os.replace(link, run_dir / LAST_GOOD)
+    return path
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
+    """Read a training checkpoint with `weights_only=True` (no arbitrary pickles)."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError("checkpoint not found", file=str(path))
+    return torch.load(path, map_location=map_location, weights_only=True)
+
+
+# ---- data ------------------------------------------------------------------------------------
+
+
+def resolve_data(data: Dataset | DataConfig, preset: Preset | None) -> tuple[Dataset, Preset]:
+    """A train Dataset and its preset, from a DataConfig (generated on first use) or a Dataset."""
+    if isinstance(data, DataConfig):
+        from gfexp.data.synthetic import open_split
+
+        return open_split(data, "train"), Preset.get(data.preset)
+    preset = preset or getattr(data, "preset", None)
+    if preset is None:
+        raise UserError("an in-memory dataset needs its preset", key="preset")
+    return data, preset
+
+
+def resolve_anchors(dataset: Dataset, anchors, k: int) -> torch.Tensor:
+    """The cascade anchors [k, 8, 2]: given, else the train split's stored K-means anchors
+    (`gfexp.data.anchors`), else K-means of an in-memory dataset's trajectories."""
+    if anchors is not None:
+        return torch.as_tensor(np.asarray(anchors), dtype=torch.float32)
+    if len(dataset) < k:
+        raise UserError(f"the train split has {len(dataset)} samples, fewer than the anchors to cluster",
+                        key="model.head.params.num_anchors", value=k, allowed=f"1..{len(dataset)}")
+    from gfexp.data.anchors import kmeans_anchors, load_anchors
+    from gfexp.data.dataset import SampleDataset
+
+    if isinstance(dataset, SampleDataset):
+        return torch.as_tensor(load_anchors(dataset.path, k), dtype=torch.float32)
+    trajs = np.stack([dataset[i][1].trajectory[:, :2].numpy() for i in range(len(dataset))])
+    return torch.as_tensor(kmeans_anchors(trajs, k), dtype=torch.float32)
+
+
+def epoch_order(n: int, seed: int, epoch: int) -> list[int]:
+    """The sample order of one epoch: a pure function of (seed, epoch), so resume replays it."""
+    g = torch.Generator().manual_seed(seed * 100_003 + epoch)
+    return torch.randperm(n, generator=g).tolist()
+
+
+# ---- the loop --------------------------------------------------------------------------------
+
+
+@dataclass
+class _Loop:
+    """Everything one training run mutates, so save/restore is one place."""
+
+    model: Planner
+    optimizer: torch.optim.Optimizer
+    schedule: WarmupCosine
+    scaler: torch.amp.GradScaler | None
+    epoch: int = 0
+    step: int = 0
+    history: list[dict[str, float]] = field(default_factory=list)
+
+    def state(self, model_cfg: PlannerConfig, train_cfg: TrainConfig) -> dict:
+        return {
+            "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.schedule.state_dict(),
+            "scaler": self.scaler.state_dict() if self.scaler is not None else {},
+            "rng": rng_state(), "epoch": self.epoch, "step": self.step, "history": self.history,
+            "config": {"model": model_cfg.model_dump(mode="json"), "train": train_cfg.model_dump(mode="json")},
+        }
+
+    def restore(self, ckpt: dict) -> None:
+        self.model.load_state_dict(ckpt["model"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.schedule.load_state_dict(ckpt["scheduler"])
+        if self.scaler is not None and ckpt["scaler"]:
+            self.scaler.load_state_dict(ckpt["scaler"])
+        set_rng_state(ckpt["rng"])
+        self.epoch, self.step, self.history = int(ckpt["epoch"]), int(ckpt["step"]), list(ckpt["history"])
+
+
+def _train_step(loop: _Loop, feats, targs, cfg: TrainConfig, device: torch.device) -> dict[str, float]:
+    feats, targs = feats.to(device), targs.to(device)
+    amp = cfg.amp and device.type == "cuda"
+    dtype = torch.bfloat16 if cfg.amp_dtype == "bfloat16" else torch.float16
+    with torch.autocast(device_type=device.type, dtype=dtype, enabled=amp):
+        out = loop.model(feats, build_map=True)
+        losses = loop.model.loss(out, targs)
+    total = losses["total"]
+    if not torch.isfinite(total):
+        bad = {k: float(v.detach()) for k, v in losses.items()}
+        raise RunFailure(f"non-finite loss at step {loop.step} (epoch {loop.epoch}): {bad}; "
+                         "the last good checkpoint is kept")
+    loop.optimizer.zero_grad(set_to_none=True)
+    if loop.scaler is not None:
+        loop.scaler.scale(total).backward()
+        loop.scaler.unscale_(loop.optimizer)
+    else:
+        total.backward()
+    if cfg.grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(loop.model.parameters(), cfg.grad_clip)
+    if loop.scaler is not None:
+        loop.scaler.step(loop.optimizer)
+        loop.scaler.update()
+    else:
+        loop.optimizer.step()
+    loop.schedule.step()
+    loop.step += 1
+    return {k: float(v.detach()) for k, v in losses.items()}
+
+
+def _run_epoch(loop: _Loop, dataset: Dataset, cfg: TrainConfig, device: torch.device,
+               steps_per_epoch: int) -> dict[str, float]:
+    order = epoch_order(len(dataset), cfg.seed, loop.epoch)
+    loader = DataLoader(dataset, batch_size=cfg.batch_size, sampler=order, collate_fn=collate,
+                        num_workers=cfg.num_workers)
+    loop.model.train()
+    sums: dict[str, float] = {}
+    n = 0
+    bar = progress(total=steps_per_epoch, desc=f"epoch {loop.epoch + 1}/{cfg.epochs}")
+    with bar:
+        for feats, targs in loader:
+            if n >= steps_per_epoch:
+                break
+            terms = _train_step(loop, feats, targs, cfg, device)
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n += 1
+            bar.set_postfix_str(f"loss {terms['total']:.4f}")
+            bar.update(1)
+    return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | DataConfig, run_dir: str | Path,
+          *, resume: bool = True, preset: Preset | None = None, anchors=None,
+          device: str | torch.device | None = None, stop_after: int | None = None) -> TrainResult:
+    """Train a Planner; resume from `run_dir/checkpoint.pt` when it exists and `resume` is set.
+
+    Args:
+        model_cfg, train_cfg: the `model:` and `train:` blocks.
+        data: the train split's DataConfig (generated on first use) or an in-memory Dataset of
+            (Features, Targets) pairs (then give `preset`, unless the dataset has `.preset`).
+        run_dir: where checkpoints and `train_log.jsonl` go.
+        anchors: [K, 8, 2] cascade anchors; default: the dataset's.
+        device: default CUDA when available, else CPU.
+        stop_after: end this call after that many epochs (a preempted or time-sliced job); a later
+            call resumes. Unset: train to `train_cfg.epochs`.
+    Raises:
+        RunFailure: a non-finite loss (the message names the step).
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    dataset, preset = resolve_data(data, preset)
+    if len(dataset) == 0:
+        raise UserError("the training split is empty", key="data.train_scenes")
+    k = model_cfg.head.params.get("num_anchors", 20)
+    anchors_t = resolve_anchors(dataset, anchors, k) if model_cfg.head.name == "cascade" else None
+    seed_everything(train_cfg.seed)
+    model = build_planner(model_cfg, preset, anchors=anchors_t).to(device)
+    steps_per_epoch = math.ceil(len(dataset) / train_cfg.batch_size)
+    if train_cfg.max_steps_per_epoch is not None:
+        steps_per_epoch = min(steps_per_epoch, train_cfg.max_steps_per_epoch)
+    optimizer = torch.optim.AdamW(model.param_groups(train_cfg.lr, train_cfg.image_lr_mult),
+                                  lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
+    schedule = WarmupCosine(optimizer, lr=train_cfg.lr, min_lr=train_cfg.min_lr,
+                            warmup_steps=train_cfg.warmup_epochs * steps_per_epoch,
+                            total_steps=train_cfg.epochs * steps_per_epoch)
+    use_scaler = train_cfg.amp and device.type == "cuda" and train_cfg.amp_dtype == "float16"
+    loop = _Loop(model, optimizer, schedule, torch.amp.GradScaler("cuda") if use_scaler else None)
+    if resume and (run_dir / CHECKPOINT).exists():
+        loop.restore(load_checkpoint(run_dir / CHECKPOINT, device))
+    done_here = 0
+    while loop.epoch < train_cfg.epochs and (stop_after is None or done_here < stop_after):
+        means = _run_epoch(loop, dataset, train_cfg, device, steps_per_epoch)
+        loop.epoch += 1
+        done_here += 1
+        loop.history.append(means)
+        if loop.epoch % train_cfg.checkpoint_every == 0 or loop.epoch == train_cfg.epochs:
+            save_checkpoint(run_dir, loop.state(model_cfg, train_cfg))
+        with open(run_dir / LOG, "a") as f:
+            f.write(json.dumps({"epoch": loop.epoch, "step": loop.step, **means}) + "\n")
+    return TrainResult(run_dir, run_dir / CHECKPOINT, loop.epoch, loop.step, loop.history)
+
+
+# ---- `gfexp train CONFIG.yaml` ---------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("config", help="experiment YAML with data:, model: and train: blocks")
+    parser.add_argument("--out", default=None, help="run folder (default results/runs/<config name>)")
+    parser.add_argument("--no-resume", action="store_true", help="start over even if a checkpoint exists")
+    parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda if available)")
+
+
+def _load_blocks(path: str) -> tuple[DataConfig, PlannerConfig, TrainConfig, str]:
+    from gfexp.config import load_experiment
+
+    cfg = load_experiment(path)
+    train_cfg = cfg.train if isinstance(cfg.train, TrainConfig) else TrainConfig(**cfg.train.model_dump())
+    return cfg.data, cfg.model, train_cfg, cfg.name
+
+
+def main(args: argparse.Namespace) -> int:
+    data_cfg, model_cfg, train_cfg, name = _load_blocks(args.config)
+    out = Path(args.out) if args.out else Path("results/runs") / name
+    result = train(model_cfg, train_cfg, data_cfg, out, resume=not args.no_resume, device=args.device)
+    print(f"trained {result.epochs_done} epochs ({result.steps} steps), final loss "
+          f"{result.final_loss:.4f}; checkpoint {result.checkpoint}")
+    return 0
