@@ -73,8 +73,9 @@ def main(args: argparse.Namespace) -> int:
     module = importlib.import_module(BENCHES[args.name])
     parser = argparse.ArgumentParser(prog=f"gfexp bench {args.name}")
     module.add_arguments(parser)
-    bench_args = parser.parse_args(args.rest)
-    bench_args.json = args.json
+    rest = [a for a in args.rest if a != "--json"]  # `gfexp bench NAME --json` works too
+    bench_args = parser.parse_args(rest)
+    bench_args.json = args.json = args.json or len(rest) != len(args.rest)
     figures = module.run(bench_args)
     if args.json:
         out = {"bench": args.name, "machine": machine_info(), "figures": [asdict(f) for f in figures]}
