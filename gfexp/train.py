@@ -22,7 +22,7 @@ import os
 import random
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import torch
@@ -171,6 +171,17 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return torch.load(path, map_location=map_location, weights_only=True)
 
 
+def planner_from_checkpoint(path: str | Path, *, device: str | torch.device = "cpu") -> Planner:
+    """Rebuild the trained Planner (eval mode) from a checkpoint: its config, preset and weights
+    (the cascade anchors are a buffer of the weights, so no dataset is needed)."""
+    ckpt = load_checkpoint(path, device)
+    cfg = PlannerConfig(**ckpt["config"]["model"])
+    anchors = ckpt["model"].get("head.anchors")
+    model = build_planner(cfg, Preset.get(ckpt["config"]["preset"]), anchors=anchors)
+    model.load_state_dict(ckpt["model"])
+    return model.to(device).eval()
+
+
 # ---- data ------------------------------------------------------------------------------------
 
 
@@ -220,6 +231,7 @@ class _Loop:
     optimizer: torch.optim.Optimizer
     schedule: WarmupCosine
     scaler: torch.amp.GradScaler | None
+    preset: str = "tiny"
     epoch: int = 0
     step: int = 0
     history: list[dict[str, float]] = field(default_factory=list)
@@ -230,7 +242,8 @@ class _Loop:
             "scheduler": self.schedule.state_dict(),
             "scaler": self.scaler.state_dict() if self.scaler is not None else {},
             "rng": rng_state(), "epoch": self.epoch, "step": self.step, "history": self.history,
-            "config": {"model": model_cfg.model_dump(mode="json"), "train": train_cfg.model_dump(mode="json")},
+            "config": {"model": model_cfg.model_dump(mode="json"), "train": train_cfg.model_dump(mode="json"),
+                       "preset": self.preset},
         }
 
     def restore(self, ckpt: dict) -> None:
@@ -276,8 +289,10 @@ def _train_step(loop: _Loop, feats, targs, cfg: TrainConfig, device: torch.devic
 def _run_epoch(loop: _Loop, dataset: Dataset, cfg: TrainConfig, device: torch.device,
                steps_per_epoch: int) -> dict[str, float]:
     order = epoch_order(len(dataset), cfg.seed, loop.epoch)
+    # its own generator: worker seeds then come from (seed, epoch), not from the global RNG
     loader = DataLoader(dataset, batch_size=cfg.batch_size, sampler=order, collate_fn=collate,
-                        num_workers=cfg.num_workers)
+                        num_workers=cfg.num_workers,
+                        generator=torch.Generator().manual_seed(cfg.seed * 100_003 + loop.epoch))
     loop.model.train()
     sums: dict[str, float] = {}
     n = 0
@@ -331,7 +346,7 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
                             warmup_steps=train_cfg.warmup_epochs * steps_per_epoch,
                             total_steps=train_cfg.epochs * steps_per_epoch)
     use_scaler = train_cfg.amp and device.type == "cuda" and train_cfg.amp_dtype == "float16"
-    loop = _Loop(model, optimizer, schedule, torch.amp.GradScaler("cuda") if use_scaler else None)
+    loop = _Loop(model, optimizer, schedule, torch.amp.GradScaler("cuda") if use_scaler else None, preset.name)
     if resume and (run_dir / CHECKPOINT).exists():
         loop.restore(load_checkpoint(run_dir / CHECKPOINT, device))
     done_here = 0

@@ -10,11 +10,11 @@ from torch.utils.data import Dataset
 
 from gfexp.cli import main as cli_main
 from gfexp.configbase import Component
-from gfexp.data.contract import Preset, random_sample
+from gfexp.data.contract import Preset, collate, random_sample
 from gfexp.errors import RunFailure, UserError
 from gfexp.models.config import PlannerConfig
 from gfexp.models.heads.cascade import default_anchors
-from gfexp.train import LAST_GOOD, TrainConfig, WarmupCosine, load_checkpoint, train
+from gfexp.train import LAST_GOOD, TrainConfig, WarmupCosine, load_checkpoint, planner_from_checkpoint, train
 
 TINY = Preset.get("tiny")
 SMALL_CNN = Component(name="tiny_cnn", params={"width": 8})
@@ -75,6 +75,11 @@ def test_checkpoint_is_weights_only_and_holds_the_training_state(tmp_path):
     assert torch.equal(ckpt["model"]["head.anchors"], ANCHORS)  # the vocabulary travels with the weights
     assert ckpt["config"]["model"]["head"]["name"] == "cascade"
     assert (tmp_path / LAST_GOOD).is_file()
+    planner = planner_from_checkpoint(result.checkpoint)
+    assert not planner.training and torch.equal(planner.head.anchors, ANCHORS)
+    feats = collate([random_sample(TINY, seed=9)])[0]
+    with torch.no_grad():
+        assert planner(feats).trajectory.shape == (1, 8, 3)
 
 
 def test_nan_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(tmp_path):

@@ -9,8 +9,9 @@ The paper's ablation switches are config values (dotted keys a sweep sets):
 | switch (paper)                 | key                                                     |
 | ------------------------------ | ------------------------------------------------------- |
 | fusion type (Table 6)          | `model.fusion.name`: flatten, bev, gaussian             |
-| explicit / implicit fusion     | `model.fusion.params.*` (see the gaussian backend)      |
-| number of Gaussians, blocks    | `model.fusion.params.*` (see the gaussian backend)      |
+| explicit / implicit fusion     | `model.fusion.params.explicit`, `.implicit` (gaussian)  |
+| number of Gaussians (App. C)   | `model.fusion.params.num_gaussians`                     |
+| encoder blocks (App. C)        | `model.fusion.params.num_blocks`                        |
 | cascade planning (Table 4)     | `model.head.name`: cascade, or mlp (TransFuser's)       |
 | cascade stages (App. C)        | `model.head.params.stages`                              |
 | agent prediction head          | `model.agent_head`                                      |

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from pydantic import Field
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
@@ -50,7 +51,7 @@ class MapLossParams(Strict):
     lovasz_weight: float = 1.0  # GaussianFormer-2's Lovász weight
     bev_weight: float = 14.0  # DiffusionDrive's BEV semantic weight, applied to the CE term's scale
     # Gaussian superposition only:
-    chunk_pixels: int = 4096  # pixels evaluated at once; bounds memory at [B, P, chunk] terms
+    chunk_pixels: int = Field(2048, ge=1)  # pixels at once: memory ~ 8 x [B, P, chunk] floats
     checkpoint_chunks: bool = True  # recompute chunks in backward instead of storing them
     opacity_in_background: bool = False  # p_b = prod(1 - a_i alpha_i) instead of App. A's prod(1 - alpha_i)
     eps: float = 1e-6  # clamps alpha below 1 and 1 - p_b above eps
@@ -89,7 +90,7 @@ def _superpose_chunk(means, scales, rot, logits, opacity, xy, opacity_in_backgro
     return torch.cat([log_pb[..., None], log_pf], dim=-1)
 
 
-def gaussian_superposition(g: GaussianSet, xy: torch.Tensor, *, chunk_pixels: int = 4096,
+def gaussian_superposition(g: GaussianSet, xy: torch.Tensor, *, chunk_pixels: int = 2048,
                            opacity_in_background: bool = False, eps: float = 1e-6,
                            use_checkpoint: bool = False) -> torch.Tensor:
     """Render log [p_b; p_f] at the pixel centres `xy` (paper App. A), in float32, chunked over pixels.

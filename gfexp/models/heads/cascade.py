@@ -27,7 +27,8 @@ from torch import nn
 from gfexp.configbase import Strict
 from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM, POSE_INTERVAL_S, Targets
 from gfexp.errors import UserError
-from gfexp.models.heads.base import Head, QueryDecoder, TokenMemory, mlp, poses_from_raw, sine_embed, status_encoder
+from gfexp.models.heads.base import (Head, QueryDecoder, TokenMemory, mlp, poses_from_raw, sine_embed,
+                                    status_encoder)
 from gfexp.models.losses import l1_loss, sigmoid_focal_loss
 from gfexp.models.repr import PlannerOutput, ReprSpec, SceneRepr
 from gfexp.registry import HEAD
