@@ -126,15 +126,18 @@ def _ddc(geo: SceneGeometry, states: np.ndarray, areas, cfg: ScorerConfig) -> np
 
 
 def _lk(areas, cfg: ScorerConfig) -> np.ndarray:
-    """0 where the deviation exceeds the bound for `lk_max_steps` consecutive non-intersection steps."""
+    """0 where the deviation exceeds the bound for `lk_max_steps` consecutive non-intersection steps.
+
+    Steps inside intersections neither count nor reset the run: the run length at t is the
+    number of counted off-centre steps since the last counted on-centre step.
+    """
     off = areas.lane_deviation > cfg.lk_max_deviation
-    count = np.zeros(off.shape[0], int)
-    fail = np.zeros(off.shape[0], bool)
-    for t in range(off.shape[1]):
-        skip = areas.in_intersection[:, t]  # neither counts nor resets
-        count = np.where(skip, count, np.where(off[:, t], count + 1, 0))
-        fail |= count >= cfg.lk_max_steps
-    return np.where(fail, 0.0, 1.0)
+    counted = ~areas.in_intersection
+    c = np.cumsum(off & counted, axis=1)  # counted off-centre steps so far
+    steps = np.arange(off.shape[1])
+    reset = np.maximum.accumulate(np.where(counted & ~off, steps, -1), axis=1)  # last on-centre step
+    before = np.where(reset >= 0, np.take_along_axis(c, np.maximum(reset, 0), axis=1), 0)
+    return np.where((c - before >= cfg.lk_max_steps).any(1), 0.0, 1.0)
 
 
 def row_metrics(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> dict[str, np.ndarray]:

@@ -168,3 +168,38 @@ def test_malformed_plans_are_user_errors(plan, text):
 def test_plan_count_mismatch_is_a_user_error():
     with pytest.raises(UserError, match="2 plans for 1 scenes"):
         score_split([S.straight_road()], np.zeros((2, 8, 3)))
+
+
+def test_lane_keeping_run_length_skips_intersections():
+    from types import SimpleNamespace
+
+    from gfexp.eval.pdm import _lk
+
+    cfg = ScorerConfig()
+    dev = np.zeros((4, 41))
+    dev[0, 5:24] = 1.0  # 19 steps off: passes
+    dev[1, 5:25] = 1.0  # 20 steps off: fails
+    dev[2, 5:15] = dev[2, 20:30] = 1.0  # 10 + 10 off with an intersection between: still one run
+    dev[3, 5:15] = dev[3, 16:26] = 1.0  # 10 + 10 off with one on-centre step between: reset
+    inter = np.zeros((4, 41), bool)
+    inter[2, 15:20] = True
+    areas = SimpleNamespace(lane_deviation=dev, in_intersection=inter)
+    assert _lk(areas, cfg).tolist() == [1.0, 0.0, 0.0, 1.0]
+
+
+def test_driving_direction_thresholds_worked_example():
+    from types import SimpleNamespace
+
+    from gfexp.eval.pdm import _ddc
+    from gfexp.world.records import CURRENT_INDEX
+
+    cfg = ScorerConfig()
+    states = np.repeat(S.ego_log_along_x(10.0)[None, CURRENT_INDEX:], 4, 0)  # 1 m per step
+    oncoming = np.zeros((4, 41), bool)
+    oncoming[1, 10:13] = True  # 3 displacements against traffic: 3 m in 1 s -> 0.5
+    oncoming[2, 10:17] = True  # 7 m -> 0
+    oncoming[3, 10:30] = True  # 20 m, but inside an intersection: ignored (v2)
+    inter = np.zeros((4, 41), bool)
+    inter[3] = True
+    areas = SimpleNamespace(oncoming=oncoming, in_intersection=inter)
+    np.testing.assert_allclose(_ddc(None, states, areas, cfg), [1.0, 0.5, 0.0, 1.0], atol=0)
