@@ -19,6 +19,7 @@ from gfexp.world.records import (
 )
 from gfexp.world.traffic import DS, Discs, Path, Pedestrians, Vehicles, box_discs
 
+TRAFFIC_DECIDE_EVERY = 2  # traffic re-plans at 5 Hz and moves at 10 Hz (NAVSIM's occupancy also runs at 5 Hz)
 COMMAND_TURN_RAD = 0.5  # route heading change ahead beyond which the command is left / right
 
 
@@ -68,8 +69,10 @@ def static_discs(setup: Setup) -> Discs:
     """Discs of the static agents that stand on a lane (parked cars on shoulders never block one)."""
     boxes = setup.statics
     if len(boxes):
-        lanes = shapely.union_all([lane.polygon() for lane in setup.map.lanes.values()]).buffer(0.6)
-        on = shapely.contains_xy(lanes, boxes[:, 0], boxes[:, 1])
+        lanes = list(setup.map.lanes.values())
+        lines = np.array([shapely.LineString(lane.centerline) for lane in lanes])
+        d = shapely.distance(shapely.points(boxes[:, :2])[:, None], lines[None])  # [S, lanes]
+        on = (d < np.array([lane.width / 2 + 0.6 for lane in lanes])[None]).any(axis=1)
     else:
         on = np.zeros(0, bool)
     d = box_discs(boxes[on], np.zeros((int(on.sum()), 2)))
@@ -83,10 +86,12 @@ def traffic_step(setup: Setup, step: int, ego_discs: Discs, ego_box: np.ndarray,
                  static: Discs | None = None) -> None:
     """Advance vehicles and pedestrians by one step; they react to the ego's discs."""
     veh, peds = setup.vehicles, setup.pedestrians
-    static = static if static is not None else static_discs(setup)
-    veh_discs = veh_discs if veh_discs is not None else veh.discs()
-    ped_discs = ped_discs if ped_discs is not None else peds.discs()
-    discs = Discs.concat([veh_discs, ego_discs, ped_discs, static])
+    discs = None
+    if veh.deciding:
+        static = static if static is not None else static_discs(setup)
+        veh_discs = veh_discs if veh_discs is not None else veh.discs()
+        ped_discs = ped_discs if ped_discs is not None else peds.discs()
+        discs = Discs.concat([veh_discs, ego_discs, ped_discs, static])
     lights = setup.lights[:, min(step, setup.lights.shape[1] - 1)]
     boxes = np.concatenate([veh.boxes(), ego_box])
     vel = np.concatenate([veh.velocity(), ego_vel])
@@ -171,8 +176,11 @@ def cut_records(setup: Setup, trace: Trace, samples: int) -> list[SceneRecord]:
 class Placer:
     """Collects the agents a scenario places, then assembles the `Setup`."""
 
-    def __init__(self, m: MapRecord, rng: np.random.Generator):
-        self.map, self.rng = m, rng
+    def __init__(self, m: MapRecord, rng: np.random.Generator, focus: np.ndarray | None = None,
+                 radius: float = 150.0):
+        """`focus`: where the ego is at t = 0; stream vehicles farther than `radius` are not placed
+        (they could not come into sensor range within the episode, and they cost time)."""
+        self.map, self.rng, self.focus, self.radius = m, rng, focus, radius
         self._veh: list[tuple[Path, float, float, float, float, float]] = []
         self._peds: list[tuple[Path, float, float, int, float, bool]] = []
         self._statics: list[tuple[np.ndarray, int]] = []
@@ -198,10 +206,14 @@ class Placer:
         if per_100m <= 0:
             return out
         while s < min(s_to, path.length - 10):
-            if not any(a <= s <= b for a, b in clear):
-                out.append(self.vehicle(path, s, v * self.rng.uniform(0.85, 1.0)))
+            speed = v * self.rng.uniform(0.85, 1.0)
+            if not any(a <= s <= b for a, b in clear) and self._in_focus(path.pose(s)[:2]):
+                out.append(self.vehicle(path, s, speed))
             s += max(v * 1.6 + 9.0, 100.0 / per_100m * self.rng.uniform(0.6, 1.4))
         return out
+
+    def _in_focus(self, xy: np.ndarray) -> bool:
+        return self.focus is None or float(np.hypot(*(xy - self.focus))) < self.radius
 
     def pedestrian(self, pts: np.ndarray, s: float = 0.0, speed: float = 1.3, start_step: int = 0,
                    kerb: float = np.inf, waits: bool = True) -> int:
@@ -214,8 +226,9 @@ class Placer:
             length = float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
             for _ in range(self.rng.poisson(per_100m * length / 100.0)):
                 pts = line if self.rng.random() < 0.5 else line[::-1]
-                self.pedestrian(pts, s=self.rng.uniform(0, max(length - 20, 1)),
-                                speed=self.rng.uniform(0.9, 1.6))
+                s, speed = self.rng.uniform(0, max(length - 20, 1)), self.rng.uniform(0.9, 1.6)
+                if self._in_focus(Path.from_points(pts).pose(s)[:2]):
+                    self.pedestrian(pts, s=s, speed=speed)
 
     def static(self, box, agent_type: int = AgentType.STATIC) -> None:
         self._statics.append((np.asarray(box, np.float64), int(agent_type)))
@@ -229,7 +242,7 @@ class Placer:
             step = 100.0 / per_100m
             while s < len(line) - 5:
                 p = line[int(s)]
-                if not keep_out(p[:2]):
+                if not keep_out(p[:2]) and self._in_focus(p[:2]):
                     self.static([p[0], p[1], p[2], self.rng.uniform(4.2, 4.8), 1.9], AgentType.VEHICLE)
                 s += max(7.0, step * self.rng.uniform(0.5, 1.5))
 
@@ -243,7 +256,7 @@ class Placer:
         vehicles = Vehicles(paths=paths, s=np.array([v[1] for v in self._veh]), v=np.array([v[2] for v in self._veh]),
                             v0=np.array([v[3] for v in self._veh]), length=np.array([v[4] for v in self._veh]),
                             width=np.array([v[5] for v in self._veh]),
-                            stops=[stop_positions(p, m.lights, m) for p in paths])
+                            stops=[stop_positions(p, m.lights, m) for p in paths], decide_every=TRAFFIC_DECIDE_EVERY)
         peds = Pedestrians(paths=[p[0] for p in self._peds], s=np.array([p[1] for p in self._peds]),
                            speed=np.array([p[2] for p in self._peds]),
                            start_step=np.array([p[3] for p in self._peds], np.int64),

@@ -111,8 +111,10 @@ class Expert:
         """The ego as discs, now and predicted along its path (traffic reacts to where it goes)."""
         st = self.state()
         vel = np.array([[self.v * np.cos(st[2]), self.v * np.sin(st[2])]])
-        future = [ego_box(states_on_path(self.path, np.array([self.s + self.v * t]), np.zeros(1),
-                                         np.zeros(1)))[:, :3] for t in horizons]
+        n = len(horizons)
+        ahead = ego_box(states_on_path(self.path, self.s + self.v * np.asarray(horizons, float), np.zeros(n),
+                                       np.zeros(n)))[:, :3]
+        future = [ahead[k: k + 1] for k in range(n)]
         return box_discs(self.box(), vel, future)
 
     # ---- decisions ---------------------------------------------------------------------------

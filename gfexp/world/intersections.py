@@ -30,6 +30,7 @@ class Intersection:
     lights: dict[str, int]  # arm -> light id (only when signalised)
     radius: float
     stop_distance: float  # distance of every stop line from the centre
+    crossings: dict[str, np.ndarray]  # arm -> [2, 2] walking line over its crosswalk, walkway to walkway
 
 
 def turn_of(src: str, dst: str) -> str:
@@ -72,7 +73,8 @@ def add_intersection(b: MapBuilder, spec: RoadSpec, arms: tuple[str, ...], *, ar
         if signalised:
             ids = tuple(c for (src, _), cs in connectors.items() if src == a for _, c, _ in cs)
             b.lights[lights[a]].lane_ids = ids
-    return Intersection(roads, connectors, lights, radius, stop)
+    crossings = {a: _crossing(roads[a], radius, spec.walkway) for a in arms}
+    return Intersection(roads, connectors, lights, radius, stop, crossings)
 
 
 def _polar(r: float, h: float) -> tuple[float, float]:
@@ -100,6 +102,14 @@ def _crosswalk(road: RoadLanes, radius: float):
     a, c = radius + 0.5, radius + 0.5 + CROSSWALK_WIDTH_M
     r, l = road.half_width_right, road.half_width_left
     return shapely.Polygon([u * a - n * r, u * c - n * r, u * c + n * l, u * a + n * l])
+
+
+def _crossing(road: RoadLanes, radius: float, walkway: float) -> np.ndarray:
+    """Line [2, 2] along the middle of an arm's crosswalk, from walkway centre to walkway centre."""
+    h = road.ref[0, 2]
+    u, n = np.array([np.cos(h), np.sin(h)]), np.array([-np.sin(h), np.cos(h)])
+    mid = u * (radius + 0.5 + CROSSWALK_WIDTH_M / 2)
+    return np.stack([mid - n * (road.half_width_right + walkway / 2), mid + n * (road.half_width_left + walkway / 2)])
 
 
 def _connect(b: MapBuilder, src: RoadLanes, dst: RoadLanes, turn: str, spec: RoadSpec,

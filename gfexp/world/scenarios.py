@@ -137,6 +137,11 @@ def _road_traffic(pl: Placer, b: MapBuilder, road, cfg: WorldConfig, ego_lane: i
         pl.stream(path, 0.0, path.length, cfg.speed_limit * 0.9, cfg.traffic_density * 0.8, clear)
 
 
+def _placer(b: MapBuilder, rng, path: Path, s0: float, v: float) -> Placer:
+    """A Placer focused on where the ego is at token 0's t = 0."""
+    return Placer(b.build(), rng, focus=path.pose(s0 + v * T0 * DT)[:2])
+
+
 def _dressing(pl: Placer, b: MapBuilder, cfg: WorldConfig, keep_out=lambda xy: False) -> None:
     pl.parked(b.parking, cfg.parked_density, keep_out)
     pl.walkers(b.sidewalks, cfg.pedestrian_density)
@@ -156,7 +161,7 @@ def free_driving(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     path = Path.from_lanes(b, [ego_lane])
     v = cfg.speed_limit * rng.uniform(0.7, 0.95)
     s0 = cfg.arm_length * 0.6 + rng.uniform(-10, 20)
-    pl = Placer(b.build(), rng)
+    pl = _placer(b, rng, path, s0, v)
     _road_traffic(pl, b, road, cfg, ego_lane, s0 + FRONT_M, v)
     _dressing(pl, b, cfg)
     for _ in range(rng.poisson(1.0)):  # a few cones on the shoulder
@@ -180,7 +185,7 @@ def overtake(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     change_len = float(np.clip(v * 2.6, 22.0, 35.0))
     path = lane_change(a, c, s_change, change_len)
     s_block = s_change + change_len + FRONT_M + rng.uniform(12, 20)
-    pl = Placer(b.build(), rng)
+    pl = _placer(b, rng, path, s0, v)
     blocker = pl.map.lanes[src].centerline
     pb = a.pose(s_block)
     pl.static([pb[0], pb[1], pb[2], 4.6, 1.9], AgentType.VEHICLE)
@@ -216,7 +221,7 @@ def emergency_cut_in(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     gap = rng.uniform(3.0, 7.0)
     s_cut = s_ego_cut + FRONT_M + gap + 2.3  # cutter centre when it starts to move over
     cutter = lane_change(other, path, s_cut, rng.uniform(14.0, 18.0))
-    pl = Placer(b.build(), rng)
+    pl = _placer(b, rng, path, s0, v)
     j = pl.vehicle(cutter, s_cut - v_cut * k_cut * DT, v_cut, announced=False)
     for lane in road.backward:
         q = Path.from_lanes(b, [lane])
@@ -245,7 +250,7 @@ def emergency_pedestrian(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     width = road.half_width_right + road.half_width_left
     start = p[:2] - nrm * (right + 1.0)
     pts = np.stack([start, start + nrm * (width + 4.0)])
-    pl = Placer(b.build(), rng)
+    pl = _placer(b, rng, path, s0, v)
     speed = rng.uniform(1.6, 2.2)
     j = pl.pedestrian(pts, speed=speed, start_step=k_ped, kerb=1.0, waits=False)
     for lane in road.backward:
@@ -269,7 +274,7 @@ def merge(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     v = cfg.speed_limit * rng.uniform(0.7, 0.85)
     s_merge = cfg.arm_length - taper * 0.6
     s0 = _ego_start(path, s_merge, v, T0 + int(rng.integers(5, 25)))
-    pl = Placer(b.build(), rng)
+    pl = _placer(b, rng, path, s0, v)
     v_main = cfg.speed_limit * rng.uniform(0.7, 0.85)
     # a platoon on the main lane with a gap timed for the ego: the car ahead of the gap reaches the
     # merge 2.2-3 s before the ego would, the one behind it 2.8-3.6 s after
@@ -330,6 +335,16 @@ def _outgoing_traffic(pl: Placer, b, it: Intersection, cfg: WorldConfig) -> None
             pl.stream(q, 25.0, q.length, cfg.speed_limit * 0.85, cfg.traffic_density * 0.4)
 
 
+def _crossers(pl: Placer, it: Intersection, arms: tuple[str, ...], cfg: WorldConfig) -> None:
+    """Pedestrians crossing the given arms on their crosswalks; they wait at the kerb for a gap."""
+    kerb = cfg.road().walkway / 2
+    for a in arms:
+        for _ in range(pl.rng.poisson(0.6 * cfg.pedestrian_density)):
+            line = it.crossings[a] if pl.rng.random() < 0.5 else it.crossings[a][::-1]
+            pl.pedestrian(line, s=pl.rng.uniform(0, kerb * 0.8), speed=pl.rng.uniform(1.1, 1.6),
+                          start_step=int(pl.rng.integers(0, 40)), kerb=kerb, waits=True)
+
+
 def _keep_out_junction(it: Intersection):
     r = it.radius + 12.0
     return lambda xy: bool(np.hypot(*xy) < r)
@@ -359,7 +374,7 @@ def _turn(rng, cfg, n_steps, kind: str, protected: bool) -> Setup:
     s0 = _ego_start(path, s_stop - FRONT_M - rng.uniform(0, 8), v, T0)
     green = ("west",) if protected else ("west", "east")
     lights = light_schedule(_phases(green, arms, it, 14.0), len(it.lights), n_steps)
-    pl = Placer(b.build(), rng)
+    pl = _placer(b, rng, path, s0, v)
     meta = {"turn": turn}
     if protected:
         _cross_traffic(pl, b, it, cfg, "west")  # all held at red
@@ -374,6 +389,7 @@ def _turn(rng, cfg, n_steps, kind: str, protected: bool) -> Setup:
         _cross_traffic(pl, b, it, cfg, "west", arms_free=("east",))
     _outgoing_traffic(pl, b, it, cfg)
     _dressing(pl, b, cfg, _keep_out_junction(it))
+    _crossers(pl, it, tuple(a for a in arms if a not in ("west", dst)), cfg)
     return pl.setup(kind, 0, path, s0, v, lights, meta, v0=cfg.speed_limit)
 
 
@@ -400,7 +416,7 @@ def give_way(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     s_entry = cfg.arm_length
     v = cfg.speed_limit * rng.uniform(0.5, 0.65)
     s0 = _ego_start(path, s_entry - FRONT_M - rng.uniform(2, 8), v, T0)
-    pl = Placer(b.build(), rng)
+    pl = _placer(b, rng, path, s0, v)
     src = "north"  # southbound traffic crosses (left turn) or joins (right turn) the ego's path
     q = _movement_path(b, it, src, "south", len(it.connectors[(src, "south")]) - 1)
     v_main = cfg.speed_limit * rng.uniform(0.75, 0.9)
@@ -434,10 +450,11 @@ def traffic_light(rng, cfg: WorldConfig, n_steps: int) -> Setup:
         phases = _phases(("north", "south"), arms, it, 14.0)
         start = rng.uniform(0.0, 4.0)
     lights = light_schedule(phases, len(it.lights), n_steps, start=start)
-    pl = Placer(b.build(), rng)
+    pl = _placer(b, rng, path, s0, v)
     _cross_traffic(pl, b, it, cfg, "west", density=1.5)
     _outgoing_traffic(pl, b, it, cfg)
     _dressing(pl, b, cfg, _keep_out_junction(it))
+    _crossers(pl, it, ("north", "south", "east"), cfg)
     meta = {"light": it.lights["west"], "stop_s": s_stop, "turns_red": bool(turns_red)}
     return pl.setup("traffic_light", 0, path, s0, v, lights, meta, v0=cfg.speed_limit)
 

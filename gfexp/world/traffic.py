@@ -196,15 +196,12 @@ def box_discs(boxes: np.ndarray, vel: np.ndarray, future: list[np.ndarray] = ())
         return Discs(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 2)))
     l, w = boxes[:, 3], boxes[:, 4]
     off = np.maximum(l / 2 - w / 2, 0.0)
-    poses = [boxes[:, :3]] + list(future)
-    xy, owner = [], []
-    for p in poses:
-        u = np.stack([np.cos(p[:, 2]), np.sin(p[:, 2])], axis=1)
-        for f in (-1.0, 0.0, 1.0):
-            xy.append(p[:, :2] + f * off[:, None] * u)
-            owner.append(np.arange(a))
-    n = len(xy)
-    return Discs(np.concatenate(xy), np.tile(w / 2, n), np.tile(vel, (n, 1)), np.concatenate(owner),
+    poses = np.stack([boxes[:, :3]] + list(future))  # [H, A, 3]
+    u = np.stack([np.cos(poses[..., 2]), np.sin(poses[..., 2])], axis=-1)  # [H, A, 2]
+    f = np.array([-1.0, 0.0, 1.0])[None, :, None, None]
+    xy = poses[:, None, :, :2] + f * (off[:, None] * u)[:, None]  # [H, 3, A, 2]: rear, centre, front
+    n = 3 * len(poses)
+    return Discs(xy.reshape(-1, 2), np.tile(w / 2, n), np.tile(vel, (n, 1)), np.tile(np.arange(a), n),
                  boxes[:, :2].copy(), 3 * a)
 
 
@@ -334,8 +331,11 @@ class Vehicles:
     stops: list[list[tuple[float, int]]]  # per vehicle: (stop line arc length, light id)
     params: IDMParams = field(default_factory=IDMParams)
     a: np.ndarray = None  # last acceleration
+    decide_every: int = 1  # steps between IDM decisions (1: every step)
     corridors: Corridors = None
     _snap: tuple | None = None
+    _tick: int = 0
+    _cmd: np.ndarray = None
 
     def __post_init__(self):
         self.a = np.zeros(len(self.s)) if self.a is None else self.a
@@ -379,12 +379,19 @@ class Vehicles:
     def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
         return box_discs(self.boxes(), self.velocity(), self.corridors.futures(self.s, self.v, horizons))
 
-    def step(self, discs: Discs, own_offset: int, lights: np.ndarray) -> None:
-        """Advance DT. `discs` holds every agent; this fleet's owners start at `own_offset`."""
+    def step(self, discs: Discs | None, own_offset: int, lights: np.ndarray) -> None:
+        """Advance DT. `discs` holds every agent; this fleet's owners start at `own_offset`.
+
+        Pass discs=None when `deciding` is False: the last acceleration command is kept.
+        """
         n = len(self)
         if n == 0:
             return
         rows = np.arange(n)
+        self._tick += 1
+        if discs is None:  # between decisions: keep the last command (5 Hz decisions, 10 Hz motion)
+            self._integrate(self._cmd)
+            return
         acc = corridor_accel(self.corridors, rows, self.s, self.v, self.v0, self.length, self.width,
                              rows + own_offset, discs, self.params)
         if len(self._stop_owner):
@@ -394,7 +401,15 @@ class Vehicles:
             if halt.any():
                 o, d = o[halt], dist[halt]
                 np.minimum.at(acc, o, stop_accel(self.v[o], self.v0[o], np.maximum(d, 0.1), self.params))
-        acc = np.clip(acc, -self.params.b_max, self.params.a_max)
+        self._cmd = np.clip(acc, -self.params.b_max, self.params.a_max)
+        self._integrate(self._cmd)
+
+    @property
+    def deciding(self) -> bool:
+        """Whether the next `step` re-plans (it then needs the discs; otherwise pass None)."""
+        return self._tick % self.decide_every == 0
+
+    def _integrate(self, acc: np.ndarray) -> None:
         v_new = np.maximum(self.v + acc * DT, 0.0)
         self.s = self.s + 0.5 * (self.v + v_new) * DT
         self.a, self.v = (v_new - self.v) / DT, v_new
