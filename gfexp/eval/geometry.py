@@ -129,18 +129,19 @@ def build_geometry(record: SceneRecord, cfg: ScorerConfig, reach: float = np.inf
     for lid in _roadblock(record):
         if lid in index:
             on_route[index[lid]] = True
-    path_xy, speed = route_path(record)
+    route = [lanes[i] for i in record.route if i in lanes]
+    path, path_speed = (_cached(b"route" + b"".join(_lane_key(lane) for lane in route),
+                                lambda: _route_polyline(record)) if route else _route_polyline(record))
     zones, zone_light = _red_zones(record, cfg)
     steps = slice(CURRENT_INDEX, CURRENT_INDEX + cfg.horizon_steps + 1)
     keep = _agents_within(record.agent_boxes[:, steps], ego_xy, reach)
     boxes = record.agent_boxes[keep, steps]
     valid = ~np.isnan(boxes).any(-1)
-    path = Polyline(path_xy)
     return SceneGeometry(
         record=record, lane_ids=ids, lane_polys=list(polys),
         lane_bounds=shapely.bounds(list(polys)).reshape(-1, 4), lane_lines=list(lines),
         lane_in_intersection=in_int, on_route=on_route, conflict=_conflict_matrix(record, ids, index, in_int),
-        path=path, path_speed=np.interp(path.s, *speed), red_zones=zones, red_zone_light=zone_light,
+        path=path, path_speed=path_speed, red_zones=zones, red_zone_light=zone_light,
         agent_boxes=boxes, agent_velocity=record.agent_velocity[keep, steps], agent_valid=valid,
         agent_types=record.agent_types[keep], all_agent_boxes=record.agent_boxes[:, steps],
         all_agent_velocity=record.agent_velocity[:, steps],
@@ -164,6 +165,13 @@ def _cached(key: bytes, build):
             _LANE_CACHE.pop(next(iter(_LANE_CACHE)))
         _LANE_CACHE[key] = build()
     return _LANE_CACHE[key]
+
+
+def _route_polyline(record: SceneRecord) -> tuple[Polyline, np.ndarray]:
+    """The route path and its speed limit at each resampled vertex."""
+    xy, (s, speed) = route_path(record)
+    path = Polyline(xy)
+    return path, np.interp(path.s, s, speed)
 
 
 def _lane_shapes(lane) -> tuple:

@@ -93,9 +93,11 @@ def _obstacles(geo: SceneGeometry, frame: PathFrame, offsets: np.ndarray, cfg: R
     rear = np.concatenate([rear.transpose(0, 2, 1),
                            np.broadcast_to(stop_s, (len(offsets),) + stop_s.shape)], axis=2)
     vel = np.concatenate([vel.T, np.zeros_like(stop_s)], axis=1)
-    # one never-blocking column so that every step has a (possibly infinite) leader
-    rear = np.concatenate([rear, np.full(rear.shape[:2] + (1,), np.inf)], axis=2)
-    vel = np.concatenate([vel, np.zeros((vel.shape[0], 1))], axis=1)
+    # only blockers that ever block a proposal matter; one never-blocking column stays so that
+    # every step has a (possibly infinite) leader
+    used = np.isfinite(rear).any(axis=(0, 1))
+    rear = np.concatenate([rear[..., used], np.full(rear.shape[:2] + (1,), np.inf)], axis=2)
+    vel = np.concatenate([vel[:, used], np.zeros((vel.shape[0], 1))], axis=1)
     return rear, np.broadcast_to(vel, rear.shape)
 
 
