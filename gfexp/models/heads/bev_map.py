@@ -71,18 +71,25 @@ def map_loss(log_probs: torch.Tensor, labels: torch.Tensor, p: MapLossParams) ->
     return {"map_ce": scale * p.ce_weight * ce, "map_lovasz": scale * p.lovasz_weight * lov}
 
 
+def inverse_covariance(scales: torch.Tensor, rot: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Entries (a, b, c) of Sigma^-1 = [[a, b], [b, c]] with Sigma = R S S^T R^T (Eq. 8).
+
+    R = [[cos, -sin], [sin, cos]], so Sigma^-1 = R diag(1/s_0^2, 1/s_1^2) R^T. Shapes [B, P].
+    """
+    sin, cos = rot[..., 0], rot[..., 1]
+    i0, i1 = scales[..., 0] ** -2, scales[..., 1] ** -2
+    return cos**2 * i0 + sin**2 * i1, sin * cos * (i0 - i1), sin**2 * i0 + cos**2 * i1
+
+
 def _superpose_chunk(means, scales, rot, logits, opacity, xy, opacity_in_background: bool, eps: float):
     """App. A Eqs. 8-10 for one chunk of pixels. Shapes: Gaussians [B, P, *], xy [q, 2] -> [B, q, C+1]."""
-    d = xy[None, None] - means[:, :, None]  # [B, P, q, 2] x - m_i
-    sin, cos = rot[..., 0:1], rot[..., 1:2]  # [B, P, 1]
-    # R^T d with R = [[cos, -sin], [sin, cos]]: coordinates along the Gaussian's principal axes.
-    u = cos * d[..., 0] + sin * d[..., 1]
-    v = -sin * d[..., 0] + cos * d[..., 1]
-    maha = (u / scales[..., 0:1]) ** 2 + (v / scales[..., 1:2]) ** 2  # d^T Sigma^-1 d, Sigma = R S S^T R^T
-    alpha = torch.exp(-0.5 * maha)  # Eq. 8, [B, P, q]
-    # Eq. 9: p(x|G_i) a_i up to the constant (2 pi)^-1, which cancels in the ratio.
+    a, b, c = (t[..., None] for t in inverse_covariance(scales, rot))  # [B, P, 1]
+    dx = xy[:, 0] - means[..., 0:1]  # [B, P, q] x - m_i
+    dy = xy[:, 1] - means[..., 1:2]
+    alpha = torch.exp(-0.5 * (a * dx * dx + 2 * b * dx * dy + c * dy * dy))  # Eq. 8
+    # Eq. 9: p(x|G_i) a_i up to the constant (2 pi)^-1, which cancels in the ratio; |Sigma|^1/2 = s_0 s_1.
     w = alpha * (opacity / (scales[..., 0] * scales[..., 1]))[..., None]
-    o = torch.einsum("bpq,bpc->bqc", w, logits) / (w.sum(1)[..., None] + eps)  # [B, q, C]
+    o = torch.bmm(w.transpose(1, 2), logits) / (w.sum(1)[..., None] + eps)  # [B, q, C]
     a_bg = alpha * opacity[..., None] if opacity_in_background else alpha
     log_pb = torch.log1p(-a_bg.clamp(max=1 - eps)).sum(1)  # Eq. 10: log prod(1 - alpha_i), [B, q]
     log_fg = torch.log((-torch.expm1(log_pb)).clamp(min=eps))  # log(1 - p_b)
