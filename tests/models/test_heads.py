@@ -50,7 +50,9 @@ def targets(b=B):
 
 
 @pytest.mark.parametrize("name,params", [("mlp", {**SMALL, "mlp_hidden": 64, "num_layers": 1}),
-                                         ("cascade", {**SMALL, "top_m": 3})])
+                                         ("cascade", {**SMALL, "top_m": 3}),
+                                         ("cascade", {**SMALL, "top_m": 3, "ego": "status"}),
+                                         ("cascade", {**SMALL, "top_m": 3, "ego": "none", "stages": 1})])
 def test_planning_head_shapes_and_gradients(name, params):
     torch.manual_seed(0)
     head = HEAD.get(name).from_config(params, SPEC)

@@ -52,6 +52,7 @@ class CascadeHeadParams(Strict):
     ego_layers: int = Field(3, ge=1)  # decoder layers of the "decoder" ego query (TransFuser: 3)
     detach_between_stages: bool = True  # UNVERIFIED: next stage's anchor is tau.detach() (as DD)
     token_pos_embed: bool = True  # UNVERIFIED: sinusoidal BEV position added to the keys
+    cls_prior: float = Field(0.01, gt=0, lt=1)  # DD: score bias starts at logit(0.01)
     focal_gamma: float = 2.0  # DD
     focal_alpha: float = 0.25  # DD
     cls_weight: float = 10.0  # DD trajectory_cls_weight
@@ -82,7 +83,8 @@ def default_anchors(k: int = 20) -> torch.Tensor:
 class CascadeStage(nn.Module):
     """One refinement stage: Eq. 6 (spatial attention) then Eq. 7 (global attention, offsets)."""
 
-    def __init__(self, dim: int, num_heads: int, ffn_dim: int, top_m: int, dropout: float):
+    def __init__(self, dim: int, num_heads: int, ffn_dim: int, top_m: int, dropout: float,
+                 cls_prior: float = 0.01):
         super().__init__()
         self.top_m = top_m
         # Embedding(A): sinusoidal waypoints (64 per coordinate), Linear-ReLU-LN-Linear (DD's anchor encoder).
@@ -94,6 +96,7 @@ class CascadeStage(nn.Module):
         self.norms = nn.ModuleList(nn.LayerNorm(dim) for _ in range(3))
         self.reg = mlp(dim, ffn_dim, NUM_FUTURE_POSES * POSE_DIM)
         self.cls = mlp(dim, dim, 1)
+        nn.init.constant_(self.cls[2].bias, -math.log((1 - cls_prior) / cls_prior))  # focal-loss prior
 
     def gather_nearest(self, anchor: torch.Tensor, mem: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
         """Tokens nearest to each waypoint: anchor [B, K, T, 2] -> [B * K, T * m, dim]."""
@@ -105,13 +108,13 @@ class CascadeStage(nn.Module):
         return mem.reshape(b * n, -1)[flat].reshape(b * k, -1, mem.shape[-1])
 
     def forward(self, anchor: torch.Tensor, mem: torch.Tensor, positions: torch.Tensor,
-                status: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """anchor [B, K, T, 2], mem [B, N, dim], positions [B, N, 2], status [B, dim] or None ->
+                ego: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """anchor [B, K, T, 2], mem [B, N, dim], positions [B, N, 2], ego [B, dim] or None ->
         (candidates [B, K, T, 3], scores [B, K])."""
         b, k = anchor.shape[:2]
         q = self.embed(sine_embed(anchor, 64).flatten(-2).to(mem.dtype))  # [B, K, dim]
-        if status is not None:
-            q = q + status[:, None]
+        if ego is not None:
+            q = q + ego[:, None]
         near = self.gather_nearest(anchor, mem, positions)  # Eq. 6: G_A, m*T tokens per anchor
         f_a = self.spatial(q.reshape(b * k, 1, -1), near, near, need_weights=False)[0]
         q = self.norms[0](q + f_a.reshape(b, k, -1))
@@ -134,7 +137,8 @@ class CascadeHead(Head):
                  num_anchors: int = 20, dim: int = 256, num_heads: int = 8, ffn_dim: int = 1024,
                  dropout: float = 0.0, top_m: int = 4, ego: str = "decoder", ego_layers: int = 3,
                  detach_between_stages: bool = True, token_pos_embed: bool = True,
-                 focal_gamma: float = 2.0, focal_alpha: float = 0.25, cls_weight: float = 10.0,
+                 cls_prior: float = 0.01, focal_gamma: float = 2.0, focal_alpha: float = 0.25,
+                 cls_weight: float = 10.0,
                  reg_weight: float = 8.0, trajectory_weight: float = 12.0):
         super().__init__(spec)
         if top_m > spec.num_tokens:
@@ -156,16 +160,16 @@ class CascadeHead(Head):
             self.ego = status_encoder(dim)
         else:
             self.ego = None
-        self.stages = nn.ModuleList(CascadeStage(dim, num_heads, ffn_dim, top_m, dropout)
+        self.stages = nn.ModuleList(CascadeStage(dim, num_heads, ffn_dim, top_m, dropout, cls_prior)
                                     for _ in range(stages))
 
     def forward(self, repr: SceneRepr) -> PlannerOutput:
         mem = self.memory(repr)
-        status = self.ego_feature(mem, repr.status)
+        ego = self.ego_feature(mem, repr.status)
         anchor = self.anchors.expand(mem.shape[0], -1, -1, -1)
         stages = []
         for stage in self.stages:
-            tau, score = stage(anchor, mem, repr.positions, status)
+            tau, score = stage(anchor, mem, repr.positions, ego)
             stages.append((tau, score))
             anchor = tau[..., :2].detach() if self.detach_between_stages else tau[..., :2]
         tau, score = stages[-1]
