@@ -38,10 +38,11 @@ def test_human_filter_only_ever_raises_the_score(expert_rows):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "expert below target (measured: EPDMS 0.92 filtered / 0.87 unfiltered): EP 0.74 because it "
-    "yields in give_way/merge/turn_unprotected where the non-reactive reference passes safely; "
-    "HC 0.74 because its logged acceleration jumps ~3 m/s^2 per 0.1 s at braking onsets "
-    "(longitudinal jerk > 4.13 m/s^3, merge decelerates at -7.4 m/s^2 in its history)"))
+    "expert below target (measured at 04:00 UTC on these 36 scenes: EPDMS 0.943 filtered / 0.898 "
+    "unfiltered). Filtered, only EP counts (0.82): the expert yields in give_way (EP 0.65), "
+    "turn_unprotected (0.72) and brakes early in emergency_cut_in (0.62) / emergency_pedestrian (0.72) "
+    "where the non-reactive reference passes safely (TTC 1). Unfiltered, also HC 0.81 / EC 0.83: "
+    "the emergency stops break the comfort bounds, overtake changes plan between frames (EC 0.5)"))
 def test_expert_epdms_reaches_the_targets(expert_rows):
     assert aggregate(expert_rows[True])["epdms"] >= 0.95
     assert aggregate(expert_rows[False])["epdms"] >= 0.90
