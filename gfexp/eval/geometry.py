@@ -1,11 +1,14 @@
 """Per-scene map geometry for the PDM scorer, built once per scene and queried in bulk.
 
-A `SceneGeometry` holds what every sub-metric asks of the map, in forms shapely answers with one
-vectorised call: the drivable polygon (prepared), an STRtree over lane and intersection polygons,
-the route path (one LineString for progress), the red-light zones, and the agents' boxes over the
-41 simulated steps. `ego_areas` answers, for ego states [P, T, 9], where each box is: off the
-drivable area, over two conflicting lanes, inside an intersection, against traffic, and how far
-its centre is from the nearest on-route centreline.
+A `SceneGeometry` holds what every sub-metric asks of the map: the drivable polygon and the lane
+polygons (prepared, each with a bounding box so that a point-in-polygon test only sees nearby
+points), lane centrelines and the route path as `Polyline`s (KD-tree projection in numpy), the
+red-light zones, and the agents' boxes over the 41 simulated steps. `ego_areas` answers, for ego
+states [P, T, 9], where each box is: off the drivable area, over two conflicting lanes, inside an
+intersection, against traffic, and how far its centre is from the nearest on-route centreline.
+
+Lane shapes and route paths are cached by content: the tokens of an episode share their map, so
+the second token reuses the first one's polygons.
 
 Route path: the route's lanes chained in order. A lane change (the next route lane is a lateral
 neighbour of the previous one) replaces the previous lane by the neighbour, so the path stays
