@@ -60,3 +60,21 @@ def test_unknown_postproc_and_missing_target_exit_2(run_dir, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "nope" in err and "smooth" in err  # the registered post-processors are listed
     assert cli(["eval", str(tmp_path / "missing")]) == 2
+
+
+def test_load_planner_restores_cascade_anchors_and_rejects_a_mismatch(tmp_path):
+    from gfexp.errors import UserError
+    from gfexp.eval.commands import load_planner
+
+    tiny = Preset.get("tiny")
+    fusion = Component(name="gaussian", params=dict(TINY_PARAMS["gaussian"]))
+    cfg = PlannerConfig(fusion=fusion, head=Component(name="cascade", params=dict(dim=32, ffn_dim=64, num_heads=4)))
+    anchors = torch.rand(20, 8, 2, generator=torch.Generator().manual_seed(0)) * 10
+    saved = build_planner(cfg, tiny, anchors=anchors)
+    torch.save({"model": saved.state_dict()}, tmp_path / "c.pt")
+    loaded = load_planner(cfg, tmp_path / "c.pt", tiny, torch.device("cpu"))
+    assert torch.equal(loaded.head.anchors, anchors) and not loaded.training
+    other = PlannerConfig(fusion=fusion, head=Component(name="mlp"))
+    with pytest.raises(UserError, match="does not fit") as exc:
+        load_planner(other, tmp_path / "c.pt", tiny, torch.device("cpu"))
+    assert exc.value.key == "model"
