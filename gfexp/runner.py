@@ -42,7 +42,17 @@ def train_eval(cfg, run_dir: Path) -> dict[str, float]:
     from gfexp.train import train
 
     result = train(cfg.model, cfg.train, cfg.data, run_dir)  # resumes from run_dir's checkpoint
-    return evaluate(cfg, result.checkpoint, run_dir, split=cfg.eval.split)
+    metrics = evaluate(cfg, result.checkpoint, run_dir, split=cfg.eval.split)
+    return {**metrics, "params_m": parameter_count(cfg) / 1e6}
+
+
+def parameter_count(cfg) -> int:
+    """Trainable parameters of the configured Planner (a fresh build: the count needs no weights)."""
+    from gfexp.data.contract import Preset
+    from gfexp.models.planner import build_planner
+
+    planner = build_planner(cfg.model, Preset.get(cfg.data.preset))
+    return sum(p.numel() for p in planner.parameters() if p.requires_grad)
 
 
 def environment() -> dict:

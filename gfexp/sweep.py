@@ -60,6 +60,7 @@ class TableSpec(Strict):
     extras: list[str] = []  # shown as means, never bold: params_m, flops_g, latency_ms ...
     paper: str | dict[str, dict[str, float]] | None = None  # row label -> metric -> paper number
     digits: int = Field(2, ge=0, le=6)
+    scale: dict[str, float] = {}  # metric -> factor shown (e.g. epdms: 100 for the paper's percent)
     caption: str | None = None
 
 
@@ -344,6 +345,10 @@ def _check_table(spec: SweepSpec, axes: dict[str, list[str]], file: str | None) 
         if name not in known:
             raise UserError("not a metric of this sweep", file=file, key="table.metrics",
                             value=name, allowed=known)
+    for name in table.scale:
+        if name not in known + table.extras:
+            raise UserError("not a metric or extra of this table", file=file, key="table.scale",
+                            value=name, allowed=known + table.extras)
 
 
 def _check_unique(runs: list[Run], file: str | None) -> None:

@@ -31,5 +31,7 @@ table:
   columns: [head]
   metrics: [epdms, pdms]
   extras: [params_m]
+  scale: {epdms: 100, pdms: 100}  # the paper's percent
+  digits: 1
   caption: "Smoke sweep (tiny preset, 1 seed): EPDMS and PDMS per fusion backend and planning head"
 engine: {name: local, jobs: 1}

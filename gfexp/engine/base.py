@@ -191,9 +191,18 @@ class Engine(ABC):
                 continue
             slots = self._take_slots()
             store.mark_running(run.id, engine=self.name)
-            handle = self.start(store.run_dir(run.id), slots)
-            active[run.id] = _Active(run, handle, lock, slots)
             monitor.started()
+            try:
+                handle = self.start(store.run_dir(run.id), slots)
+            except Exception as exc:  # could not even start (no such interpreter, cluster gone)
+                status = store.mark_finished(store.run_dir(run.id), "failed",
+                                             error=f"could not start: {type(exc).__name__}: {exc}")
+                lock.release()
+                self._give_slots(slots)
+                results[run.id] = RunResult(run.id, "failed", status["error"])
+                monitor.finished("failed")
+                continue
+            active[run.id] = _Active(run, handle, lock, slots)
 
     def _reap(self, active: dict, store: Store, results: dict, monitor: Monitor) -> None:
         for run_id, a in list(active.items()):

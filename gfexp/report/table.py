@@ -97,7 +97,8 @@ def build_table(sweep: Sweep, store: Store) -> Table:
     col_axes = list(spec.columns)
     row_axes = list(spec.rows) or [a for a in sweep.axes if a != "seed" and a not in col_axes]
     _check_axes(sweep, row_axes, col_axes)
-    cells, rows, groups, expected = _collect(sweep, store, row_axes, col_axes, metrics + spec.extras)
+    cells, rows, groups, expected = _collect(sweep, store, row_axes, col_axes, metrics + spec.extras,
+                                             spec.scale)
     paper = _paper(spec.paper, sweep.file)
     columns = []  # group-major, so each column group is contiguous (LaTeX \multicolumn spans)
     for g in groups:
@@ -121,7 +122,7 @@ def _label(run, axes: list[str]) -> str:
     return " / ".join(run.axes[a] for a in axes)
 
 
-def _collect(sweep: Sweep, store: Store, row_axes, col_axes, names):
+def _collect(sweep: Sweep, store: Store, row_axes, col_axes, names, scale: dict[str, float]):
     cells: dict[tuple[str, str, str], Cell] = {}
     rows: dict[str, None] = {}
     groups: dict[str, None] = {}
@@ -135,7 +136,7 @@ def _collect(sweep: Sweep, store: Store, row_axes, col_axes, names):
         for name in names:
             cell = cells.setdefault((row, group, name), Cell([]))
             if name in metrics:
-                cell.values.append(float(metrics[name]))
+                cell.values.append(float(metrics[name]) * scale.get(name, 1.0))
     n_groups = max(1, len(groups))
     expected = {r: n // n_groups for r, n in expected.items()}
     return cells, list(rows), list(groups), expected

@@ -84,3 +84,11 @@ def test_an_axis_left_out_of_the_table_is_an_error(write_sweep, tmp_path):
     sweep = load_sweep(write_sweep(spec))
     with pytest.raises(UserError, match="axis 'model.head.name' has 2 levels"):
         build_table(sweep, Store(tmp_path / "store"))
+
+
+def test_scale_shows_metrics_in_the_papers_units(filled):
+    _, sweep, store = filled
+    spec = sweep.spec.table.model_copy(update={"scale": {"epdms": 0.5}})
+    sweep.spec = sweep.spec.model_copy(update={"table": spec})
+    line = render(build_table(sweep, store), "md").splitlines()[2]
+    assert line.startswith("| flatten | 40.5 ± 0.7 | 4.0 ± 1.4 |")  # epdms halved, collisions not
