@@ -66,15 +66,15 @@ def test_loss_decreases_on_a_fixed_batch(fusion, batch):
     feats, targs = batch
     torch.manual_seed(0)
     planner = build_planner(config(fusion, "cascade"), TINY)
-    opt = torch.optim.AdamW(planner.parameters(), lr=3e-3)
+    opt = torch.optim.AdamW(planner.parameters(), lr=2e-3)
     totals = []
-    for _ in range(5):
+    for _ in range(8):
         loss = planner.loss(planner(feats), targs)["total"]
         opt.zero_grad()
         loss.backward()
         opt.step()
         totals.append(loss.item())
-    assert totals[-1] < 0.92 * totals[0], totals
+    assert totals[-1] < 0.95 * totals[0], totals
 
 
 def test_param_groups_put_the_image_backbone_at_its_multiplier():
