@@ -1,0 +1,37 @@
+"""The default job end to end: one tiny run trained, evaluated and recorded by `gfexp run`."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+from gfexp.cli import main as cli
+from gfexp.store import Store
+from gfexp.sweep import load_sweep
+
+
+def test_train_eval_run_writes_every_file_of_the_store(write_sweep, tmp_path, capsys):
+    path = write_sweep({
+        "base": {"data": {"preset": "tiny", "train_scenes": 2, "val_scenes": 1, "test_scenes": 2,
+                          "root": str(tmp_path / "data")},
+                 "model": {"fusion": {"name": "flatten", "params": {"dim": 32, "n_layer": 1}},
+                           "head": {"name": "mlp"}},
+                 "train": {"epochs": 1, "batch_size": 2, "max_steps_per_epoch": 1, "warmup_epochs": 0}},
+        "metrics": [{"name": "epdms", "goal": "max"}],
+        "table": {"metrics": ["epdms"], "extras": ["params_m"], "scale": {"epdms": 100}}})
+    assert cli(["run", str(path)]) == 0
+    out = capsys.readouterr().out
+    run = load_sweep(path).runs[0]
+    store = Store(tmp_path / "store")
+    run_dir = store.run_dir(run.id)
+    assert store.status(run.id)["state"] == "done"
+    for name in ("config.yaml", "env.json", "log.txt", "checkpoint.pt", "scenes.csv", "metrics.json"):
+        assert (run_dir / name).is_file(), name
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert 0.0 <= metrics["epdms"] <= 1.0 and 0.0 <= metrics["pdms"] <= 1.0
+    assert metrics["params_m"] > 0.1
+    with open(run_dir / "scenes.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == metrics["scenes"] and rows[0]["token"]
+    # the table printed at the end shows this run's EPDMS in percent
+    assert f"| {metrics['epdms'] * 100:.2f} | {metrics['params_m']:.2f} | 1 |" in out
