@@ -361,19 +361,28 @@ def path_progress(geo: SceneGeometry, xy: np.ndarray) -> np.ndarray:
 
 
 def red_light_violation(geo: SceneGeometry, states: np.ndarray) -> np.ndarray:
-    """[P] bool: the ego box touches a red-light zone while its light is red (TLC = 0)."""
+    """[P] bool: the ego box touches a red-light zone while its light is red (TLC = 0).
+
+    Only (box, zone) pairs at red steps whose bounding circles meet become shapely polygons.
+    """
     P, T = states.shape[:2]
     if not geo.red_zones:
         return np.zeros(P, bool)
     red = geo.record.light_states[geo.red_zone_light, CURRENT_INDEX:CURRENT_INDEX + T] == LightState.RED  # [Z, T]
     if not red.any():
         return np.zeros(P, bool)
-    polys = shapely.polygons(box_corners(ego_boxes(states)).reshape(-1, 4, 2))
-    poly_idx, zone_idx = shapely.STRtree(geo.red_zones).query(polys, predicate="intersects")
-    t = poly_idx % T
-    hit = red[zone_idx, t]
+    boxes = ego_boxes(states)  # [P, T, 5]
+    lo, hi = shapely.bounds(geo.red_zones).reshape(-1, 2, 2).transpose(1, 0, 2)  # [Z, 2] each
+    zc, zr = (lo + hi) / 2, np.hypot(*((hi - lo) / 2).T)  # zone centres and radii
+    d = np.hypot(boxes[..., None, 0] - zc[:, 0], boxes[..., None, 1] - zc[:, 1])  # [P, T, Z]
+    near = (d <= zr + 0.5 * np.hypot(boxes[..., None, 3], boxes[..., None, 4])) & red.T[None]
+    p, t, z = np.nonzero(near)
+    if len(p) == 0:
+        return np.zeros(P, bool)
+    polys = shapely.polygons(box_corners(boxes[p, t]))
+    hit = shapely.intersects(polys, np.asarray(geo.red_zones, dtype=object)[z])
     out = np.zeros(P, bool)
-    out[poly_idx[hit] // T] = True
+    out[p[hit]] = True
     return out
 
 
