@@ -170,15 +170,17 @@ def load_sweep(src: str | Path | dict, *, file: str | None = None,
 
 
 def _load_base(spec: SweepSpec, file: str | None) -> dict:
+    base_file = file
     if isinstance(spec.base, str):
         path = Path(spec.base)
         if not path.is_absolute() and file:
             path = Path(file).parent / path
         if not path.is_file():
             raise UserError("base config file not found", file=file, key="base", value=spec.base)
+        base_file = str(path)  # errors inside the base name the base file
         base = read_yaml(path) or {}
         if not isinstance(base, dict):
-            raise UserError("base config must be a mapping", file=str(path))
+            raise UserError("base config must be a mapping", file=base_file)
     else:
         base = copy.deepcopy(spec.base)
     imports = list(dict.fromkeys(list(spec.imports) + list(base.get("imports", []))))
@@ -186,7 +188,7 @@ def _load_base(spec: SweepSpec, file: str | None) -> dict:
         base["imports"] = imports
     # Overrides apply on the fully-defaulted base, so `model.fusion.params.x` lands beside the
     # default fusion name instead of replacing the whole block.
-    return resolved_dict(load_experiment(base, file=file, check_components=False))
+    return resolved_dict(load_experiment(base, file=base_file, check_components=False))
 
 
 # ---- axes --------------------------------------------------------------------------------------

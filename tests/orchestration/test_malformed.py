@@ -24,11 +24,12 @@ def test_malformed_sweep_is_rejected_naming_the_key(source, tmp_path, capsys):
     assert expects, f"{source.name} states no expectation"
     path = tmp_path / source.name
     shutil.copy(source, path)
+    shutil.copytree(source.parent / "bases", tmp_path / "bases")  # base configs some files name
     store = tmp_path / "store"
     assert cli(["run", str(path), "--store", str(store)]) == 2
     err = capsys.readouterr().err
     first = err.splitlines()[0]
-    assert first.startswith(f"gfexp run: error: {path}")
+    assert first.startswith(f"gfexp run: error: {tmp_path}/")  # the sweep, or the base it names
     for expect in expects:
         assert expect in err, f"{source.name}: {expect!r} not in:\n{err}"
     assert not store.exists()  # nothing launched, nothing written
