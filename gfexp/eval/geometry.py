@@ -303,8 +303,14 @@ def ego_boxes(states: np.ndarray) -> np.ndarray:
     return ego_box(states, PACIFICA)
 
 
-def ego_areas(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> EgoAreas:
-    """Classify every ego box of `states` [P, T, 9] against the map."""
+def ego_areas(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig, *,
+              deviation_rows: int | None = None) -> EgoAreas:
+    """Classify every ego box of `states` [P, T, 9] against the map.
+
+    Args:
+        deviation_rows: compute `lane_deviation` for the first rows only (the rest get inf): LK is
+            scored for the planner and the human, never for the reference proposals.
+    """
     boxes = ego_boxes(states)
     P, T = boxes.shape[:2]
     corners = box_corners(boxes).reshape(-1, 4, 2)  # [PT, 4, 2]
@@ -331,7 +337,7 @@ def ego_areas(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> EgoA
         multiple_lanes=multiple.reshape(P, T),
         in_intersection=in_int.reshape(P, T),
         oncoming=oncoming.reshape(P, T),
-        lane_deviation=_lane_deviation(geo, centre, centre_in).reshape(P, T),
+        lane_deviation=_lane_deviation(geo, centre, centre_in, (deviation_rows or P) * T).reshape(P, T),
     )
 
 
@@ -345,11 +351,12 @@ def _in_lanes(geo: SceneGeometry, xy: np.ndarray) -> np.ndarray:
     return out
 
 
-def _lane_deviation(geo: SceneGeometry, centres: np.ndarray, centre_lanes: np.ndarray) -> np.ndarray:
-    """Distance of each centre to the nearest centreline among the on-route lanes it is in (else inf)."""
+def _lane_deviation(geo: SceneGeometry, centres: np.ndarray, centre_lanes: np.ndarray, n: int) -> np.ndarray:
+    """Distance of each of the first n centres to the nearest centreline among the on-route lanes
+    it is in (else inf)."""
     out = np.full(len(centres), np.inf)
     for i in np.nonzero(geo.on_route)[0]:
-        idx = np.nonzero(centre_lanes[:, i])[0]
+        idx = np.nonzero(centre_lanes[:n, i])[0]
         if len(idx):
             out[idx] = np.minimum(out[idx], geo.lane_lines[i].project(centres[idx])[2])
     return out

@@ -140,9 +140,20 @@ def _lk(areas, cfg: ScorerConfig) -> np.ndarray:
     return np.where((c - before >= cfg.lk_max_steps).any(1), 0.0, 1.0)
 
 
+def _rows(areas, n: int):
+    """The first n rows of an EgoAreas."""
+    return type(areas)(**{k: v[:n] for k, v in vars(areas).items()})
+
+
 def row_metrics(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> dict[str, np.ndarray]:
-    """Every per-row sub-metric except EP and EC, for states [N, 41, 9]. Values [N]."""
-    areas = ego_areas(geo, states, cfg)
+    """Every per-row sub-metric except EP and EC, for states [N, 41, 9]. Values [N].
+
+    LK and HC enter only the planner's and the human's scores, so the proposal rows carry 1.
+    """
+    areas = ego_areas(geo, states, cfg, deviation_rows=FIRST_PROPOSAL)
+    lk, hc = np.ones(len(states)), np.ones(len(states))
+    lk[:FIRST_PROPOSAL] = _lk(_rows(areas, FIRST_PROPOSAL), cfg)
+    hc[:FIRST_PROPOSAL] = comfort.history_comfort(geo.record.ego_log[:CURRENT_INDEX], states[:FIRST_PROPOSAL], cfg)
     nc, _, first = collision.no_collision(geo, states, areas, cfg)
     centre = collision.ego_boxes(states[:, [0, -1]])[..., :2]
     s = path_progress(geo, centre)
@@ -153,8 +164,8 @@ def row_metrics(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> di
         "tlc": np.where(red_light_violation(geo, states), 0.0, 1.0),
         "ttc": collision.time_to_collision(geo, states, areas, first, cfg),
         "c": comfort.comfort(states, cfg),
-        "lk": _lk(areas, cfg),
-        "hc": comfort.history_comfort(geo.record.ego_log[:CURRENT_INDEX], states, cfg),
+        "lk": lk,
+        "hc": hc,
         "progress": np.maximum(s[:, 1] - s[:, 0], 0.0),
     }
 
