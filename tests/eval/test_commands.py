@@ -52,6 +52,10 @@ def test_evaluate_without_human_filter_and_into_another_folder(run_dir, tmp_path
     off = evaluate(cfg, run / "checkpoint.pt", tmp_path / "b", human_filter=False, device="cpu")
     assert off["filtered_scenes"] == 0 and off["epdms"] <= on["epdms"]
     assert (tmp_path / "b" / "scenes.csv").is_file()
+    smooth = evaluate(cfg, run / "checkpoint.pt", tmp_path / "c", postproc="smooth", device="cpu")
+    assert smooth["scenes"] == 4
+    progress = [[float(r["progress"]) for r in csv.DictReader((tmp_path / d / "scenes.csv").open())] for d in "ac"]
+    assert progress[0] != progress[1]  # the smoother changed the plans before scoring
 
 
 def test_unknown_postproc_and_missing_target_exit_2(run_dir, tmp_path, capsys):
