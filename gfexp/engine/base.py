@@ -147,8 +147,8 @@ class Engine(ABC):
 
     def execute(self, runs: list, store: Store, monitor: Monitor | None = None) -> list[RunResult]:
         """Run every run not yet done; returns one RunResult per run, in the input order."""
-        monitor = monitor or Monitor(len(runs), desc="runs")
         self.setup()
+        monitor = monitor or Monitor(len(runs), desc="runs")
         queue: deque = deque((r, 0.0) for r in runs)
         active: dict[str, _Active] = {}
         results: dict[str, RunResult] = {}
