@@ -4,6 +4,9 @@ Reads `RUN_DIR/config.yaml`, imports the config's plugins, records the environme
 the JOB registry entry named by `cfg.job`, checks its metrics and writes `metrics.json`, then
 `status.json` (done, or failed with the traceback). Exit status 0 done, 1 failed.
 
+Built-in jobs: `train_eval` (the default: gfexp.train.train, then gfexp.eval.commands.evaluate,
+plus `params_m`) and `train_eval_cost` (the same, plus `flops_g` and `latency_ms`).
+
 A job is `fn(cfg: ExperimentConfig, run_dir: Path) -> dict[str, float]`, registered with
 `@JOB.register(name)`. It may write more files into `run_dir` (`scenes.csv`, `checkpoint.pt`).
 A job that builds no model components sets `fn.uses_components = False`, so sweeps using it are not
@@ -43,16 +46,39 @@ def train_eval(cfg, run_dir: Path) -> dict[str, float]:
 
     result = train(cfg.model, cfg.train, cfg.data, run_dir)  # resumes from run_dir's checkpoint
     metrics = evaluate(cfg, result.checkpoint, run_dir, split=cfg.eval.split)
-    return {**metrics, "params_m": parameter_count(cfg) / 1e6}
+    planner = _fresh_planner(cfg)
+    return {**metrics, "params_m": sum(p.numel() for p in planner.parameters() if p.requires_grad) / 1e6}
 
 
-def parameter_count(cfg) -> int:
-    """Trainable parameters of the configured Planner (a fresh build: the count needs no weights)."""
+@JOB.register("train_eval_cost")
+def train_eval_cost(cfg, run_dir: Path) -> dict[str, float]:
+    """`train_eval`, plus the inference cost for tables that show it: `flops_g`, `latency_ms`."""
+    return {**train_eval(cfg, run_dir), **inference_cost(cfg)}
+
+
+def inference_cost(cfg, *, runs: int = 20) -> dict[str, float]:
+    """GFLOPs and median latency (ms) of one inference forward, batch 1, at the config's preset.
+
+    Cost depends on shapes, not on weights, so a fresh planner and a random sample do; on a shared
+    machine the latency is only indicative (`gfexp bench latency` is the careful measurement).
+    """
+    from gfexp.data.contract import Preset, collate, random_sample
+    from gfexp.eval.flops import count_flops
+    from gfexp.eval.latency import planner_latency
+
+    planner = _fresh_planner(cfg).eval()
+    feats, _ = collate([random_sample(Preset.get(cfg.data.preset), seed=cfg.seed)])
+    flops = count_flops(planner, feats, build_map=False)
+    latency = planner_latency(planner, feats, warmup=3, runs=runs)
+    return {"flops_g": flops.gflops, "latency_ms": latency.median_ms}
+
+
+def _fresh_planner(cfg):
+    """The configured Planner with fresh weights (parameter counts and FLOPs need no training)."""
     from gfexp.data.contract import Preset
     from gfexp.models.planner import build_planner
 
-    planner = build_planner(cfg.model, Preset.get(cfg.data.preset))
-    return sum(p.numel() for p in planner.parameters() if p.requires_grad)
+    return build_planner(cfg.model, Preset.get(cfg.data.preset))
 
 
 def environment() -> dict:

@@ -35,3 +35,17 @@ def test_train_eval_run_writes_every_file_of_the_store(write_sweep, tmp_path, ca
     assert len(rows) == metrics["scenes"] and rows[0]["token"]
     # the table printed at the end shows this run's EPDMS in percent
     assert f"| {metrics['epdms'] * 100:.2f} | {metrics['params_m']:.2f} | 1 |" in out
+
+
+def test_inference_cost_grows_with_the_backend_width():
+    from gfexp.config import load_experiment
+    from gfexp.runner import inference_cost
+
+    def cost(dim: int) -> dict[str, float]:
+        cfg = load_experiment({"model": {"fusion": {"name": "flatten", "params": {"dim": dim, "n_layer": 1}},
+                                         "head": {"name": "mlp"}}})
+        return inference_cost(cfg, runs=2)
+
+    small, large = cost(32), cost(128)
+    assert 0 < small["flops_g"] < large["flops_g"]
+    assert small["latency_ms"] > 0 and large["latency_ms"] > 0
