@@ -20,7 +20,7 @@ from gfexp.bench import Figure
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=3, help="episodes per scenario kind (2 scenes each)")
     parser.add_argument("--repeat", type=int, default=2, help="timed passes over the scenes")
-    parser.add_argument("--chunk", type=int, default=32, help="scenes per batched tracker call")
+    parser.add_argument("--chunk", type=int, default=16, help="scenes per batched tracker call")
 
 
 def perturbed_plans(records, seed: int = 0) -> np.ndarray:

@@ -283,8 +283,12 @@ def score_scene(record: SceneRecord, plan_ego, *, prev: tuple[SceneRecord, np.nd
 
 
 def score_split(records: Sequence[SceneRecord], plans, *, config: ScorerConfig | None = None,
-                reference: ReferenceConfig | None = None, chunk: int = 32) -> list[ScoreRow]:
-    """Score plans [S, 8, 3] on their records; EC pairs tokens with their `prev_token`."""
+                reference: ReferenceConfig | None = None, chunk: int = 16) -> list[ScoreRow]:
+    """Score plans [S, 8, 3] on their records; EC pairs tokens with their `prev_token`.
+
+    `chunk` scenes share one tracker call and one IDM rollout (results do not depend on it;
+    8-16 is fastest on a 2-core CPU: larger batches fall out of cache).
+    """
     cfg, ref_cfg = config or ScorerConfig(), reference or ReferenceConfig()
     if len(plans) != len(records):
         raise UserError(f"{len(plans)} plans for {len(records)} scenes", key="trajectory")
