@@ -286,7 +286,7 @@ def score_split(records: Sequence[SceneRecord], plans, *, config: ScorerConfig |
                 reference: ReferenceConfig | None = None, chunk: int = 16) -> list[ScoreRow]:
     """Score plans [S, 8, 3] on their records; EC pairs tokens with their `prev_token`.
 
-    `chunk` scenes share one tracker call and one IDM rollout (results do not depend on it;
+    `chunk` scenes share one tracker call and one IDM rollout (results agree to ~1e-14 across chunk sizes;
     8-16 is fastest on a 2-core CPU: larger batches fall out of cache).
     """
     cfg, ref_cfg = config or ScorerConfig(), reference or ReferenceConfig()
