@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gfexp.world.records import EGO_STATE_DIM, PACIFICA, Ego, MapRecord, ego_box
+from gfexp.world.records import EGO_STATE_DIM, PACIFICA, Ego, LightState, ego_box
 from gfexp.world.traffic import (
-    DS, DT, Corridors, Discs, IDMParams, Path, Vehicles, box_discs, corridor_accel, idm, must_stop, stop_accel,
+    DS, DT, Corridors, Discs, IDMParams, Path, Vehicles, box_discs, corridor_accel, idm, must_stop,
 )
 
 FRONT_M = PACIFICA.rear_axle_to_center + PACIFICA.length / 2  # rear axle to front bumper
@@ -28,15 +28,19 @@ REAR_M = PACIFICA.length / 2 - PACIFICA.rear_axle_to_center  # rear axle to rear
 
 @dataclass(frozen=True)
 class ExpertParams:
-    idm: IDMParams = IDMParams(a_max=1.2, b=2.0, headway=1.6, s0=3.0, lat_accel=2.2, yaw_rate=0.6,
+    # PDM-Closed's IDM (a_max 1.5, headway 1.5 s) with a larger standstill gap and gentler curves
+    idm: IDMParams = IDMParams(a_max=1.5, b=2.0, headway=1.5, s0=2.5, lat_accel=2.2, yaw_rate=0.6,
                                margin=0.5)
     jerk: float = 2.5  # |da/dt| bound in normal driving, m/s^3 (NAVSIM lon-jerk bound 4.13)
     emergency_decel: float = 3.5  # a command below -this may use `emergency_jerk`
     emergency_jerk: float = 30.0
+    brake_onset: float = 1.2  # m/s^2: constant-deceleration stops start when this much is needed
     stop_tau: float = 0.6  # s, see `_integrate`: bounds the jerk of the last metre of a stop
-    stop_margin: float = 1.0
-    hold_margin: float = 2.5  # front bumper holds this far before a conflict's edge, m  # front bumper stops this far before a stop line, m
-    yield_margin: float = 2.0  # s of clearance the expert keeps before a priority vehicle arrives
+    stop_margin: float = 0.5  # front bumper comes to rest this far before a stop line, m
+    hold_margin: float = 2.5  # front bumper holds this far before a conflict's edge, m
+    arrive_speed: float = 3.5  # m/s: at most this fast at a hold point while yielding
+    clear_margin: float = 1.0  # s: reach a hold point this long after the priority vehicle cleared it
+    yield_margin: float = 1.5  # s of clearance the expert keeps before a priority vehicle arrives
     merge_headway: float = 1.5  # s behind which a vehicle on the target lane must arrive after the ego
     horizons: tuple[float, ...] = (0.5, 1.0)  # prediction times for corridor checks, s
 
@@ -91,6 +95,7 @@ class Expert:
     corridors: Corridors = None
     log: list[tuple[float, float, float]] = field(default_factory=list)  # (s, v, a) per step
     _state: tuple | None = None
+    _yellow: dict = field(default_factory=dict)  # light id -> stop decision taken when it turned yellow
 
     def __post_init__(self):
         self.corridors = Corridors.of([self.path], self.params.idm)
@@ -129,14 +134,53 @@ class Expert:
                                    np.array([PACIFICA.width]), np.array([-1]), discs, p.idm)[0])
         for s_stop, light in self.stops:
             dist = s_stop - front - p.stop_margin
-            if dist > -p.stop_margin and must_stop(lights[light], self.v, dist, p.idm):
-                acc = min(acc, float(stop_accel(self.v, self.v0, max(dist, 0.1), p.idm)))
-        hold, lead = self._hold_distance(vehicles, lights)
-        if hold is not None:
-            acc = min(acc, float(stop_accel(self.v, self.v0, max(hold, 0.1), p.idm)))
+            if dist > -p.stop_margin and self._must_stop(light, int(lights[light]), dist):
+                acc = min(acc, self._stop(dist))
+        holds, lead = self._yields(vehicles, lights)
+        for hold, t_clear in holds:
+            acc = min(acc, self._arrive(hold, t_clear))
         for gap, v_lead in lead:
             acc = min(acc, float(idm(self.v, self.v0, max(gap, 0.1), self.v - v_lead, p.idm)))
         self._integrate(acc)
+
+    def _must_stop(self, light: int, state: int, dist: float) -> bool:
+        """Red: stop. Yellow: decided once, when it turns yellow (braking then must not flip to going)."""
+        prev = self._yellow.get(light)
+        if state != LightState.YELLOW:
+            self._yellow.pop(light, None)
+            return state == LightState.RED
+        if prev is None:
+            prev = self._yellow[light] = must_stop(state, self.v, dist, self.params.idm)
+        return prev
+
+    def _stop(self, dist: float) -> float:
+        """Deceleration to rest in `dist` metres (front bumper), constant once braking starts.
+
+        Braking begins when the constant deceleration v^2 / (2 d) reaches `brake_onset`, so stops at
+        lights and hold lines are one smooth ramp (IDM's s*^2/s^2 term brakes late and hard instead).
+        """
+        p = self.params
+        if dist <= 0.05:
+            return -p.idm.b_max if self.v > 0.05 else 0.0
+        need = self.v * self.v / (2 * dist)
+        return -need if need >= p.brake_onset else np.inf
+
+    def _arrive(self, dist: float, t_clear: float) -> float:
+        """Acceleration that reaches a hold point `dist` ahead no earlier than `t_clear` seconds.
+
+        The expert rolls up to the conflict as the priority vehicle clears it instead of stopping
+        and starting again; when it would have to wait anyway it stops (`_stop`).
+        """
+        if dist <= 0.05:
+            return self._stop(dist)
+        a = 2.0 * (dist - self.v * t_clear) / (t_clear * t_clear)
+        v_end = self.v + a * t_clear
+        if v_end > self.params.arrive_speed and t_clear > 0.5:
+            # roll up slowly: arrive at `arrive_speed` (a crossing car just ahead makes IDM brake hard)
+            a = min(a, (self.params.arrive_speed ** 2 - self.v ** 2) / (2 * dist))
+        if v_end < 0.0:  # would have to stop and wait
+            return min(self._stop(dist), 0.0) if self._stop(dist) < np.inf else -self.v * self.v / (2 * dist)
+        return a
 
     def _integrate(self, acc: float) -> None:
         p = self.params
@@ -153,15 +197,16 @@ class Expert:
         self.v, self.a = v_new, (v_new - self.v) / DT
         self.log.append((self.s, self.v, self.a))
 
-    def _hold_distance(self, vehicles: Vehicles, lights: np.ndarray
-                       ) -> tuple[float | None, list[tuple[float, float]]]:
-        """Where to hold for priority traffic, and virtual leaders at merges.
+    def _yields(self, vehicles: Vehicles, lights: np.ndarray
+                ) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
+        """Priority vehicles to let through first, and virtual leaders at merges.
 
         Returns:
-            (distance of the front bumper to the nearest hold point, or None; [(gap, speed)] of
-            vehicles that reach a merge point before the ego and so are followed as if ahead).
+            ([(front bumper distance to the hold point, seconds until the vehicle has cleared the
+            conflict)], [(gap, speed)] of vehicles that reach a merge point first and so are
+            followed as if ahead).
         """
-        p, best, lead = self.params, None, []
+        p, holds, lead, cand = self.params, [], [], []
         front = self.s + FRONT_M
         for c in self.conflicts:
             j = c.j
@@ -177,20 +222,30 @@ class Expert:
                 continue  # it will stop at its red light before reaching us
             d_ego = c.s_ego - front
             d_j = c.s_other - (vehicles.s[j] + lj / 2)
-            if c.merge and d_j < d_ego:  # it gets there first: follow it (virtual leader)
+            if c.merge and d_ego - d_j - lj > 0.0:  # it is ahead once projected onto the route: follow it
                 lead.append((d_ego - d_j - lj, float(vehicles.v[j])))
                 continue
             hold = d_ego - wj / 2 - p.hold_margin
             if hold < -0.5:  # committed: already past the hold point
                 continue
             t_j = max(d_j, 0.0) / max(vehicles.v[j], 0.5)
-            if c.merge:
-                need = _time_to(d_ego, self.v, p.idm.a_max) + p.merge_headway
+            t_clear = (c.s_other + wj - tail) / max(vehicles.v[j], 0.5) + p.clear_margin
+            cand.append((t_j, t_clear, hold, d_ego, wj, c.merge))
+        # decide in arrival order: after letting one vehicle pass, the ego goes no earlier than it
+        # clears, so a later vehicle is judged against that time (no go-then-stop flip-flops)
+        t_go = 0.0
+        for t_j, t_clear, hold, d_ego, wj, merge in sorted(cand):
+            if merge:
+                arrive = max(_time_to(d_ego, self.v, p.idm.a_max), t_go)
+                need = arrive + p.merge_headway
             else:
-                need = _time_to(d_ego + wj / 2 + PACIFICA.length + 1.0, self.v, p.idm.a_max) + p.yield_margin
+                clear = wj / 2 + PACIFICA.length + 1.0 + p.hold_margin
+                arrive = max(_time_to(hold, self.v, p.idm.a_max), t_go)
+                need = arrive + _time_to(clear, min(self.v, 3.0) if t_go > 0 else self.v, p.idm.a_max) + p.yield_margin
             if t_j < need:
-                best = hold if best is None else min(best, hold)
-        return best, lead
+                t_go = max(t_go, t_clear)
+                holds.append((hold, t_go))
+        return holds, lead
 
 
 def _time_to(d: float, v: float, a: float) -> float:

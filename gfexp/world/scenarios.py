@@ -182,9 +182,9 @@ def overtake(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     v = cfg.speed_limit * rng.uniform(0.7, 0.9)
     s_change = cfg.arm_length * 0.7
     s0 = _ego_start(a, s_change, v, T0 + int(rng.integers(0, 6)))
-    change_len = float(np.clip(v * 2.6, 22.0, 35.0))
+    change_len = float(np.clip(v * 3.5, 25.0, 40.0))  # about 3.5 s: smooth yaw, LK off-centre < 2 s
     path = lane_change(a, c, s_change, change_len)
-    s_block = s_change + change_len + FRONT_M + rng.uniform(12, 20)
+    s_block = s_change + change_len + FRONT_M + rng.uniform(20, 30)
     pl = _placer(b, rng, path, s0, v)
     blocker = pl.map.lanes[src].centerline
     pb = a.pose(s_block)
@@ -243,7 +243,7 @@ def emergency_pedestrian(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     k_ped = T0 + int(rng.integers(2, 8))
     s0 = cfg.arm_length * 0.5
     s_front = s0 + v * k_ped * DT + FRONT_M
-    s_cross = s_front + v * rng.uniform(2.2, 2.8)
+    s_cross = s_front + v * rng.uniform(2.6, 3.1)
     p = path.pose(s_cross)
     nrm = np.array([-np.sin(p[2]), np.cos(p[2])])
     right = road.half_width_right - cfg.lane_width * (len(road.forward) - 0.5)
@@ -384,7 +384,7 @@ def _turn(rng, cfg, n_steps, kind: str, protected: bool) -> Setup:
         v_on = cfg.speed_limit * rng.uniform(0.7, 0.85)
         k = T0 + int(rng.integers(3, 10))
         j = pl.vehicle(q, s_arrive - v_on * k * DT, v_on)
-        pl.vehicle(q, s_arrive - v_on * k * DT - v_on * rng.uniform(1.5, 2.2) - 4.5, v_on)
+        pl.vehicle(q, s_arrive - v_on * k * DT - v_on * rng.uniform(1.0, 1.4) - 4.5, v_on)  # no gap to slip in
         meta["oncoming_agent"] = j + 1
         _cross_traffic(pl, b, it, cfg, "west", arms_free=("east",))
     _outgoing_traffic(pl, b, it, cfg)
@@ -414,8 +414,8 @@ def give_way(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     dst = "north" if turn == "left" else "south"
     path = _movement_path(b, it, "west", dst)
     s_entry = cfg.arm_length
-    v = cfg.speed_limit * rng.uniform(0.5, 0.65)
-    s0 = _ego_start(path, s_entry - FRONT_M - rng.uniform(2, 8), v, T0)
+    v = cfg.speed_limit * rng.uniform(0.4, 0.55)
+    s0 = _ego_start(path, s_entry - FRONT_M - rng.uniform(8, 15), v, T0)
     pl = _placer(b, rng, path, s0, v)
     src = "north"  # southbound traffic crosses (left turn) or joins (right turn) the ego's path
     q = _movement_path(b, it, src, "south", len(it.connectors[(src, "south")]) - 1)

@@ -108,7 +108,8 @@ def test_give_way_expert_yields_to_the_priority_vehicle():
         # the priority car (driving south through x ~ 0) passes the junction centre before the ego's front gets there
         passed = np.nonzero(other_y < 0.0)[0]
         assert len(passed) and (ego_x[: passed[0]] < -3.0).all()
-        assert rec.ego_log[:, Ego.VX].min() < 2.5
+        v = rec.ego_log[:, Ego.VX]
+        assert v.min() < v[0] - 1.0  # it slows down to let the priority car through first
 
 
 def test_overtake_expert_changes_lane_around_the_blocker():
