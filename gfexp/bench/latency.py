@@ -53,8 +53,10 @@ def run(args: argparse.Namespace) -> list[Figure]:
     for name in names:
         t = np.asarray(times[name])
         rep = last[name]
-        note = (f"median of {len(t)} runs, p90 {np.percentile(t, 90):.1f} ms; {rep.device_name} "
+        note = (f"median of {len(t)} runs; {rep.device_name} "
                 f"({rep.device}), {rep.threads} threads" + ("; paper: RTX 3090" if paper else ""))
         figures.append(Figure(f"latency_ms/{name}", float(np.median(t)), "ms",
                               PAPER_MS[name] if paper else None, note))
+        figures.append(Figure(f"latency_p90_ms/{name}", float(np.percentile(t, 90)), "ms", None,
+                              f"p90 of {len(t)} runs"))
     return figures
