@@ -12,6 +12,7 @@ agent is involved, the turn).
 from __future__ import annotations
 
 import zlib
+
 import numpy as np
 from pydantic import Field, ValidationError
 
@@ -164,10 +165,12 @@ def free_driving(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     pl = _placer(b, rng, path, s0, v)
     _road_traffic(pl, b, road, cfg, ego_lane, s0 + FRONT_M, v)
     _dressing(pl, b, cfg)
-    for _ in range(rng.poisson(1.0)):  # a few cones on the shoulder
+    for _ in range(rng.poisson(1.0)):  # a few cones and barriers on the shoulder
         p = b.parking[int(rng.integers(len(b.parking)))]
         q = p[int(rng.integers(10, len(p) - 10))]
-        pl.static([q[0], q[1], q[2], 0.4, 0.4])
+        size = (0.4, 0.4) if rng.random() < 0.6 else (2.0, 0.6)
+        if pl._in_focus(q[:2]):
+            pl.static([q[0], q[1], q[2], *size])
     lights = np.zeros((0, n_steps), np.int8)
     return pl.setup("free_driving", 0, path, s0, v, lights, {"lane_index": i}, v0=cfg.speed_limit)
 
@@ -186,13 +189,11 @@ def overtake(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     path = lane_change(a, c, s_change, change_len)
     s_block = s_change + change_len + FRONT_M + rng.uniform(20, 30)
     pl = _placer(b, rng, path, s0, v)
-    blocker = pl.map.lanes[src].centerline
     pb = a.pose(s_block)
     pl.static([pb[0], pb[1], pb[2], 4.6, 1.9], AgentType.VEHICLE)
     for k in range(3):
         pc = a.pose(s_block - 5.0 - 2.5 * k)
         pl.static([pc[0], pc[1], pc[2], 0.4, 0.4])
-    del blocker
     for lane in road.backward:
         q = Path.from_lanes(b, [lane])
         pl.stream(q, 0.0, q.length, cfg.speed_limit * 0.9, cfg.traffic_density * 0.8)

@@ -42,10 +42,9 @@ def test_curved_road_lanes_stay_parallel():
     b = MapBuilder()
     road = add_road(b, reference_line(np.zeros(2), 0.0, [(50, 0.0), (80, 1 / 100), (50, 0.0)]), RoadSpec())
     m = b.build()
-    a, c = (shapely.LineString(m.lanes[i].centerline) for i in road.forward)
+    outer = shapely.LineString(m.lanes[road.forward[1]].centerline)
     pts = shapely.points(m.lanes[road.forward[0]].centerline[5:-5])
-    np.testing.assert_allclose(shapely.distance(pts, c), 3.5, atol=0.02)
-    del a
+    np.testing.assert_allclose(shapely.distance(pts, outer), 3.5, atol=0.02)
 
 
 def test_four_way_intersection_connectors_turn_and_are_governed_by_lights():

@@ -140,9 +140,7 @@ def test_protected_turn_turns_by_about_90_degrees_with_the_matching_command():
         sign = 1 if rec.meta["turn"] == "left" else -1
         assert 55 < sign * dh < 100
         assert rec.command == (0 if sign > 0 else 2)
-        # conflicting arms are red while the ego's is green
-        west = rec.map.lights[0].lane_ids
-        del west
+        # conflicting arms are red while the ego's (west, light 2) is green
         assert (rec.light_states[2, :CURRENT_INDEX] == LightState.GREEN).all()
         assert (np.delete(rec.light_states, 2, axis=0)[:, :CURRENT_INDEX] == LightState.RED).all()
 
