@@ -11,6 +11,7 @@
 name: smoke
 base:
   name: smoke
+  job: train_eval_cost  # train, evaluate, then count FLOPs and time one inference forward
   data: {preset: tiny, train_scenes: 12, val_scenes: 2, test_scenes: 6}
   train: {epochs: 1, batch_size: 4, warmup_epochs: 0, max_steps_per_epoch: 6}
 variants:
@@ -30,7 +31,7 @@ table:
   rows: [variant]
   columns: [head]
   metrics: [epdms, pdms]
-  extras: [params_m]
+  extras: [params_m, flops_g, latency_ms]
   scale: {epdms: 100, pdms: 100}  # the paper's percent
   digits: 1
   caption: "Smoke sweep (tiny preset, 1 seed): EPDMS and PDMS per fusion backend and planning head"
