@@ -6,8 +6,11 @@
 Every error is a `UserError` naming the file, the dotted key (`model.fusion.name`), the bad value
 and the allowed values or type; an unknown key gets a did-you-mean suggestion. Components
 (`model.fusion: {name, params}`) are looked up by registry name (never a raw import path) and their
-own `params` block is checked by the component's `from_config` when it has one, so a sweep fails
-before launch, not an hour into training.
+own `params` block is checked by the component (its pydantic `Params` model, else its
+`from_config`), without building weights, so a sweep fails before launch, not an hour into training.
+
+A file states only its delta: it is laid over the defaults mapping by mapping (`merge_defaults`),
+so `model: {fusion: {params: {dim: 64}}}` keeps the default fusion name.
 """
 
 from __future__ import annotations
@@ -133,7 +136,7 @@ def dump_yaml(cfg: ExperimentConfig) -> str:
 
 
 def check_registry_names(cfg: ExperimentConfig, *, file: str | None = None) -> None:
-    """Check every name against its registry and every component's params with `from_config`."""
+    """Check every name against its registry and every component's params (`check_params`)."""
     job = JOB.get(cfg.job, key="job", file=file)
     if not getattr(job, "uses_components", True):
         return  # a job that builds no model (a test or a baseline) needs no model components
