@@ -101,3 +101,11 @@ def test_seeds_default_to_the_base_seed(seeds, expected):
     sweep = load_sweep(spec, file="s.yaml")
     assert [r.axes["seed"] for r in sweep.runs] == expected
     assert [r.config["seed"] for r in sweep.runs] == [int(s) for s in expected]
+
+
+def test_a_config_states_only_its_delta_over_the_defaults():
+    cfg = load_experiment({"model": {"fusion": {"params": {"num_gaussians": 64}}}})
+    assert (cfg.model.fusion.name, cfg.model.fusion.params) == ("gaussian", {"num_gaussians": 64})
+    assert cfg.model.head.name == "cascade" and cfg.train.lr == 6e-4  # untouched defaults stay
+    other = load_experiment({"model": {"fusion": {"name": "bev"}}})
+    assert (other.model.fusion.name, other.model.fusion.params) == ("bev", {})
