@@ -7,7 +7,7 @@ import json
 import pytest
 
 from gfexp.cli import main as cli
-from gfexp.config import load_experiment, resolved_dict
+from gfexp.config import ExperimentConfig, load_experiment, resolved_dict
 from gfexp.sweep import load_sweep, run_id
 
 SPEC = {
@@ -106,6 +106,7 @@ def test_seeds_default_to_the_base_seed(seeds, expected):
 def test_a_config_states_only_its_delta_over_the_defaults():
     cfg = load_experiment({"model": {"fusion": {"params": {"num_gaussians": 64}}}})
     assert (cfg.model.fusion.name, cfg.model.fusion.params) == ("gaussian", {"num_gaussians": 64})
-    assert cfg.model.head.name == "cascade" and cfg.train.lr == 6e-4  # untouched defaults stay
+    defaults = ExperimentConfig()
+    assert cfg.model.head == defaults.model.head and cfg.train == defaults.train  # the rest stays
     other = load_experiment({"model": {"fusion": {"name": "bev"}}})
     assert (other.model.fusion.name, other.model.fusion.params) == ("bev", {})
