@@ -214,6 +214,12 @@ def idm(v, v0, gap, dv, p: IDMParams):
     return p.a_max * (1 - (v / np.maximum(v0, 0.1)) ** 4 - (s_star / np.maximum(gap, 0.1)) ** 2)
 
 
+def idm_interaction(v, gap, dv, p: IDMParams):
+    """The leader term of IDM, -a_max (s*/s)^2 (the free-road term is added separately)."""
+    s_star = p.s0 + np.maximum(0.0, v * p.headway + v * dv / (2 * np.sqrt(p.a_max * p.b)))
+    return -p.a_max * (s_star / np.maximum(gap, 0.1)) ** 2
+
+
 @dataclass
 class Corridors:
     """Padded paths of N vehicles, for vectorised corridor look-ups."""
@@ -222,6 +228,7 @@ class Corridors:
     heading: np.ndarray  # [N, Kmax]
     cap: np.ndarray  # [N, Kmax] speed cap
     last: np.ndarray  # [N] index of the last sample
+    envelope: np.ndarray  # [N, Kmax] highest speed from which every cap ahead is reachable braking at b
 
     @classmethod
     def of(cls, paths: list[Path], p: IDMParams) -> "Corridors":
@@ -230,8 +237,12 @@ class Corridors:
         for i, q in enumerate(paths):
             k = len(q.xy)
             xy[i, :k], h[i, :k], cap[i, :k] = q.xy, q.heading, q.speed_cap(p)
-            xy[i, k:], h[i, k:], cap[i, k:] = q.xy[-1], q.heading[-1], 0.0
-        return cls(xy, h, cap, np.array([len(q.xy) - 1 for q in paths], np.int64))
+            xy[i, k:], h[i, k:], cap[i, k:] = q.xy[-1], q.heading[-1], cap[i, k - 1]  # drive off the end
+        # envelope[k]^2 = min_{j >= k} cap[j]^2 + 2 b (j - k) DS: a suffix minimum, one pass per path
+        j = 2 * p.b * DS * np.arange(kmax)
+        suffix = np.minimum.accumulate((cap ** 2 + j)[:, ::-1], axis=1)[:, ::-1]
+        env = np.sqrt(np.maximum(suffix - j, 0.0))
+        return cls(xy, h, cap, np.array([len(q.xy) - 1 for q in paths], np.int64), env)
 
     def poses(self, s: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Poses [M, 3] at arc lengths s [M] on paths `rows` [M] (default: path i for s[i])."""
@@ -270,18 +281,20 @@ def corridor_accel(c: Corridors, rows: np.ndarray, s: np.ndarray, v: np.ndarray,
     """
     n, K = len(rows), p.lookahead
     base = np.floor(s / DS).astype(np.int64)
-    idx = np.minimum(base[:, None] + np.arange(K)[None], c.last[rows][:, None])  # [n, K]
-    ahead = (idx - base[:, None]) * DS - (s - base * DS)[:, None]  # metres ahead of the centre
-    # desired speed: the cap ahead, reachable by braking at b (curves, lane ends)
-    cap = c.cap[rows[:, None], idx]
-    reach = np.sqrt(cap ** 2 + 2 * p.b * np.maximum(ahead - length[:, None] / 2, 0.0))
-    v_des = np.minimum(v0, reach.min(axis=1))
+    last = c.last[rows]
+    # desired speed: every cap ahead of the front bumper (curves) reachable braking at b
+    front = np.minimum(base + np.ceil(length / 2 / DS).astype(np.int64), last)
+    v_des = np.minimum(v0, c.envelope[rows, front])
     acc = np.maximum(idm(v, v_des, np.inf, 0.0, p), -p.b)  # free road never brakes harder than b
     if len(discs.xy) == 0:
         return acc
-    pose = c.poses(s)
+    idx = np.minimum(base[:, None] + np.arange(K)[None], last[:, None])  # [n, K]
+    ahead = (idx - base[:, None]) * DS - (s - base * DS)[:, None]  # metres ahead of the centre
+    pose = c.poses(s, rows)
     u = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], axis=1)
-    reach_m = K * DS + 6.0
+    # agents beyond what IDM needs to see (its desired gap s* at this speed, and some) are ignored
+    reach_m = (np.minimum(K * DS, p.s0 + 2.0 * p.headway * v + v * v / np.sqrt(p.a_max * p.b) + 15.0)
+               + length / 2 + 3.0)[:, None]
     d_now = discs.xy[None] - pose[:, None, :2]  # [n, D, 2]
     near = (d_now ** 2).sum(-1) < reach_m ** 2
     # only agents whose centre is ahead of mine lead (one beside and behind is a follower)
@@ -305,9 +318,10 @@ def corridor_accel(c: Corridors, rows: np.ndarray, s: np.ndarray, v: np.ndarray,
     along = ahead[ii, k] + rel_xy[:, 0] * np.cos(hd) + rel_xy[:, 1] * np.sin(hd)
     gap = along - length[ii] / 2 - discs.r[dd]
     v_lead = np.maximum(discs.vel[dd, 0] * np.cos(hd) + discs.vel[dd, 1] * np.sin(hd), 0.0)
-    a_pair = idm(v[ii], v_des[ii], gap, v[ii] - v_lead, p)
-    np.minimum.at(acc, ii, a_pair)
-    return acc
+    # free-road term (already clamped in acc) plus the worst leader's interaction term
+    worst = np.zeros(n)
+    np.minimum.at(worst, ii, idm_interaction(v[ii], gap, v[ii] - v_lead, p))
+    return acc + worst
 
 
 def stop_accel(v, v0, dist, p: IDMParams):
