@@ -5,8 +5,19 @@
 Every kind is registered in `gfexp.registry.SCENARIO` and is a function `(rng, cfg, n_steps) ->
 episode.Setup`. The ego always starts in the world frame's west, driving east (+x); token 0's t = 0
 is simulation step CURRENT_INDEX, and each scenario times its event inside token 0's horizon.
-`meta` holds the facts tests and analyses need (event step in the record's time axis, which
-agent is involved, the turn).
+`meta` holds the facts tests and analyses need (steps are record indices of that token):
+
+    free_driving          straight or curved road, traffic both ways     lane_index
+    turn_protected        left/right turn, only the ego's arm is green    turn
+    turn_unprotected      left turn on a permissive green, 2 oncoming    turn, oncoming_agent
+    merge                 the ego's lane tapers into the outer lane      ramp_lane, merged_lane, main_lane
+    overtake              broken-down car + cones block the ego's lane   blocker, from_lane, to_lane, change_start_s
+    emergency_cut_in      a car from the next lane cuts in close ahead   emergency, brake_step, cut_in_agent
+    emergency_pedestrian  a pedestrian steps out between parked cars     emergency, brake_step, pedestrian_agent
+    give_way              unsignalised T-junction, main road priority    turn, priority_agent, priority_arrive_step
+    traffic_light         straight on; the ego's light is or turns red   light, stop_s, turns_red
+
+Agent ids in meta are `record.agent_ids` values (index + 1).
 """
 
 from __future__ import annotations
