@@ -30,7 +30,7 @@ from gfexp.eval.config import EvalConfig
 from gfexp.models.config import PlannerConfig
 from gfexp.registry import BACKBONE, DATASET, FUSION, HEAD, JOB, POSTPROC, Registry, import_plugins
 # The train block is the training loop's own config; importing it brings torch in (~2 s).
-from gfexp.train import TrainConfig
+from gfexp.train_config import TrainConfig
 
 
 class ExperimentConfig(Strict):
