@@ -224,11 +224,13 @@ class Placer:
         """Pedestrians strolling along walkway centre lines, either way."""
         for line in sidewalks:
             length = float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
+            ways = None
             for _ in range(self.rng.poisson(per_100m * length / 100.0)):
-                pts = line if self.rng.random() < 0.5 else line[::-1]
+                ways = ways or (Path.from_points(line), Path.from_points(line[::-1]))
+                forward = self.rng.random() < 0.5
                 s, speed = self.rng.uniform(0, max(length - 20, 1)), self.rng.uniform(0.9, 1.6)
-                if self._in_focus(Path.from_points(pts).pose(s)[:2]):
-                    self.pedestrian(pts, s=s, speed=speed)
+                if self._in_focus(ways[0 if forward else 1].pose(s)[:2]):
+                    self._peds.append((ways[0 if forward else 1], float(s), float(speed), 0, np.inf, True))
 
     def static(self, box, agent_type: int = AgentType.STATIC) -> None:
         self._statics.append((np.asarray(box, np.float64), int(agent_type)))
