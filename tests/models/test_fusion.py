@@ -258,3 +258,22 @@ def test_bev_tokens_pool_the_grid():
     torch.testing.assert_close(scene.tokens[0, :, :], pooled[0].flatten(1).T)
     # 16 x 16 queries of 4 m pooled by 2: 8 m token cells, centres from -28 m to 28 m
     assert scene.positions[0, 0].tolist() == [-28.0, -28.0] and scene.positions[0, -1].tolist() == [28.0, 28.0]
+
+
+def test_flatten_stitches_the_views_into_one_transfuser_image():
+    fusion, ib, lb = build("flatten")
+    cam = batch(1).camera
+    stitched = fusion._stitched_image(cam)
+    assert stitched.shape == (1, 3, TINY.camera_hw[0], 4 * TINY.camera_hw[0])  # H x 4H, as 256 x 1024
+    # l0 fills the left third, r0 the right third (order of the contract's views)
+    h, w = TINY.camera_hw
+    left = torch.nn.functional.interpolate(cam[:, 0], size=(h, stitched.shape[-1] // 3), mode="bilinear",
+                                           align_corners=False)
+    assert torch.allclose(stitched[..., 2:10], left[..., 2:10], atol=0.25)
+
+
+def test_flatten_per_view_mode_matches_the_spec_too():
+    fusion, ib, lb = build("flatten", {**TINY_PARAMS["flatten"], "stitch_aspect": None})
+    scene = fusion(batch(2), ib, lb)
+    assert scene.tokens.shape == (2, *[fusion.spec().num_tokens, fusion.spec().dim])
+    assert torch.isfinite(scene.bev).all()

@@ -39,13 +39,15 @@ class BEVParams(Strict):
     """Knobs of the dense BEV encoder; all UNVERIFIED (the paper only names the method)."""
 
     dim: int = Field(128, ge=8)  # D, same width as the Gaussian encoder for a fair comparison
-    bev_size: int = Field(64, ge=2)  # S: queries per side (1 m cells at 64, TransFuser's BEV grid)
+    # S: queries per side. 80 (0.8 m cells) puts the backend's cost at the paper's Table 6 BEV row
+    # (57 vs 58.4 GMACs; 64 gives 48), which is the one thing the paper says about its BEV baseline.
+    bev_size: int = Field(80, ge=2)
     num_layers: int = Field(4, ge=1, le=16)  # attention layers (as many as Gaussian encoder blocks)
     num_heads: int = Field(8, ge=1)  # MSDeformAttn heads (LiDAR)
     lidar_points: int = Field(4, ge=1)  # sampling points per head and level (Deformable DETR: 4)
     num_groups: int = Field(4, ge=1)  # weight groups of the image aggregation
     image_offsets: int = Field(4, ge=1)  # learned planar points per query for the image pillars
-    offset_range_m: float = Field(2.0, gt=0.0)  # |dx|, |dy| <= this, metres (two cells at S = 64)
+    offset_range_m: float = Field(2.0, gt=0.0)  # |dx|, |dy| <= this, metres (2.5 cells at S = 80)
     num_pillar_points: int = Field(4, ge=1, le=32)  # n_p, as the Gaussian backend
     z_min: float = -2.0
     z_max: float = 4.0
@@ -54,7 +56,7 @@ class BEVParams(Strict):
     ffn_ratio: int = Field(4, ge=1)
     dropout: float = Field(0.0, ge=0.0, lt=1.0)
     num_convs: int = Field(8, ge=0, le=32)  # residual conv blocks (chosen for Table 6 parameter parity)
-    token_stride: int = Field(4, ge=1)  # tokens = grid pooled by this (64 / 4 -> 16 x 16 = 256 tokens)
+    token_stride: int = Field(4, ge=1)  # tokens = grid pooled by this (80 / 4 -> 20 x 20 = 400 tokens)
 
 
 class BEVLayer(nn.Module):

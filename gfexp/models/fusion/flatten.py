@@ -1,7 +1,10 @@
 """`flatten`: TransFuser fusion (Chitta et al. 2022; NAVSIM `transfuser_backbone.py`, REFERENCE.md §2.7).
 
-After each of the 4 backbone stages a GPT block mixes the two branches: the image features
-(the V views side by side, l0 | f0 | r0, as TransFuser's stitched image) are pooled to
+The image branch sees TransFuser's stitched image: the V views side by side (l0 | f0 | r0) resized
+to one H x 4H picture (1024 x 256 at the paper preset; TransFuser's crops are not applied, our
+rig has no overlap to crop). `stitch_aspect: null` runs each view through the backbone at full
+size instead, their features side by side. After each of the 4 backbone stages a GPT block mixes
+the two branches: the image features are pooled to
 `img_anchors` tokens, the LiDAR features to `lidar_anchors` tokens; self-attention runs over both
 sets; the result is interpolated back and added to each branch. Where the two backbones differ in
 width at a stage, 1x1 convs move the LiDAR tokens to the image width and back.
@@ -46,6 +49,7 @@ class FlattenParams(Strict):
     token_pos_embedding: bool = True  # learned embedding added to the tokens
     bev_channels: int = Field(64, ge=1)  # TransFuser `bev_features_channels`
     bev_downsample: int = Field(4, ge=1)  # BEV grid side = G / this (TransFuser: 256 / 4 = 64)
+    stitch_aspect: float | None = Field(4.0, gt=0)  # stitched image width / height (TransFuser 1024 / 256)
 
 
 class GPTBlock(nn.Module):
@@ -168,14 +172,25 @@ class FlattenFusion(FusionBackend):
 
     def forward(self, feats: Any, image_backbone: Backbone, lidar_backbone: Backbone) -> SceneRepr:
         b, v = feats.camera.shape[:2]
-        img = image_backbone.stem(feats.camera.flatten(0, 1))
+        stitched_input = self.p.stitch_aspect is not None
+        img = image_backbone.stem(self._stitched_image(feats.camera) if stitched_input else feats.camera.flatten(0, 1))
         lidar = lidar_backbone.stem(feats.lidar_bev)
         for img_stage, lidar_stage, fuse in zip(image_backbone.stages, lidar_backbone.stages, self.fusions):
             img, lidar = img_stage(img), lidar_stage(lidar)
-            stitched, lidar = fuse(_stitch(img, b), lidar)
-            img = _unstitch(stitched, v)
+            if stitched_input:
+                img, lidar = fuse(img, lidar)
+            else:
+                stitched, lidar = fuse(_stitch(img, b), lidar)
+                img = _unstitch(stitched, v)
         return SceneRepr(tokens=self._tokens(lidar), positions=self._positions(b, lidar.device),
                          status=feats.status, bev=self._top_down(lidar))
+
+    def _stitched_image(self, camera: torch.Tensor) -> torch.Tensor:
+        """camera [B, V, 3, H, W] -> [B, 3, H, aspect * H]: the views side by side, resized."""
+        h = camera.shape[-2]
+        side_by_side = torch.cat(camera.unbind(1), dim=-1)
+        return F.interpolate(side_by_side, size=(h, round(h * self.p.stitch_aspect)), mode="bilinear",
+                             align_corners=False)
 
     def _tokens(self, lidar: torch.Tensor) -> torch.Tensor:
         x = lidar if self.p.token_grid is None else F.adaptive_avg_pool2d(lidar, self.token_side)
