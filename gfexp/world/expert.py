@@ -95,6 +95,7 @@ class Expert:
     corridors: Corridors = None
     log: list[tuple[float, float, float]] = field(default_factory=list)  # (s, v, a) per step
     _state: tuple | None = None
+    _box: tuple | None = None
     _yellow: dict = field(default_factory=dict)  # light id -> stop decision taken when it turned yellow
 
     def __post_init__(self):
@@ -110,17 +111,19 @@ class Expert:
         return self._state[1]
 
     def box(self) -> np.ndarray:
-        return ego_box(self.state()[None])
+        """[1, 5] ego box now (cached per state)."""
+        key = (self.s, self.v, self.a)
+        if self._box is None or self._box[0] != key:
+            self._box = (key, ego_box(self.state()[None]))
+        return self._box[1]
 
     def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
         """The ego as discs, now and predicted along its path (traffic reacts to where it goes)."""
         st = self.state()
         vel = np.array([[self.v * np.cos(st[2]), self.v * np.sin(st[2])]])
-        n = len(horizons)
-        ahead = ego_box(states_on_path(self.path, self.s + self.v * np.asarray(horizons, float), np.zeros(n),
-                                       np.zeros(n)))[:, :3]
-        future = [ahead[k: k + 1] for k in range(n)]
-        return box_discs(self.box(), vel, future)
+        # box centre ~ the path pose rear_axle_to_center further on (exact on straights)
+        ahead = self.path.pose(self.s + PACIFICA.rear_axle_to_center + self.v * np.asarray(horizons, float))
+        return box_discs(self.box(), vel, [ahead[k: k + 1] for k in range(len(horizons))])
 
     # ---- decisions ---------------------------------------------------------------------------
 
