@@ -15,7 +15,14 @@ import shapely
 from gfexp.data.contract import COMMANDS
 from gfexp.world.expert import Expert, states_on_path
 from gfexp.world.records import (
-    CURRENT_INDEX, NUM_STEPS, STEPS_PER_POSE, AgentType, Ego, MapRecord, SceneRecord, wrap_angle,
+    CURRENT_INDEX,
+    NUM_STEPS,
+    STEPS_PER_POSE,
+    AgentType,
+    Ego,
+    MapRecord,
+    SceneRecord,
+    wrap_angle,
 )
 from gfexp.world.traffic import DS, Discs, Path, Pedestrians, Vehicles, box_discs
 

@@ -19,7 +19,17 @@ import numpy as np
 
 from gfexp.world.records import EGO_STATE_DIM, PACIFICA, Ego, LightState, ego_box
 from gfexp.world.traffic import (
-    DS, DT, Corridors, Discs, IDMParams, Path, Vehicles, box_discs, corridor_accel, idm, must_stop,
+    DS,
+    DT,
+    Corridors,
+    Discs,
+    IDMParams,
+    Path,
+    Vehicles,
+    box_discs,
+    corridor_accel,
+    idm,
+    must_stop,
 )
 
 FRONT_M = PACIFICA.rear_axle_to_center + PACIFICA.length / 2  # rear axle to front bumper
@@ -29,8 +39,8 @@ REAR_M = PACIFICA.length / 2 - PACIFICA.rear_axle_to_center  # rear axle to rear
 @dataclass(frozen=True)
 class ExpertParams:
     # PDM-Closed's IDM (a_max 1.5, headway 1.5 s) with a larger standstill gap and gentler curves
-    idm: IDMParams = IDMParams(a_max=1.5, b=2.0, headway=1.5, s0=2.5, lat_accel=2.2, yaw_rate=0.6,
-                               margin=0.5)
+    idm: IDMParams = field(default_factory=lambda: IDMParams(a_max=1.5, b=2.0, headway=1.5, s0=2.5, lat_accel=2.2,
+                                                             yaw_rate=0.6, margin=0.5))
     jerk: float = 2.5  # |da/dt| bound in normal driving, m/s^3 (NAVSIM lon-jerk bound 4.13)
     emergency_decel: float = 3.5  # a command below -this may use `emergency_jerk`
     emergency_jerk: float = 30.0

@@ -15,7 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from gfexp.world.map import MapBuilder, RoadLanes, RoadSpec, add_road, bezier, straight_line
+from gfexp.world.map import (
+    MapBuilder,
+    RoadLanes,
+    RoadSpec,
+    add_road,
+    bezier,
+    straight_line,
+)
 from gfexp.world.records import TrafficLight, wrap_angle
 
 ARM_HEADINGS = {"east": 0.0, "north": np.pi / 2, "west": np.pi, "south": -np.pi / 2}

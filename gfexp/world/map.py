@@ -12,6 +12,7 @@ positive to the left of the reference.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 import shapely
@@ -33,7 +34,7 @@ def reference_line(start: np.ndarray, heading: float, pieces: list[tuple[float, 
         heading: initial heading, rad.
         pieces: (length m, curvature 1/m) per piece; curvature 0 is a straight.
     """
-    kappa = np.concatenate([np.full(max(int(round(L / SAMPLE_M)), 1), k) for L, k in pieces])
+    kappa = np.concatenate([np.full(max(round(L / SAMPLE_M), 1), k) for L, k in pieces])
     ds = np.full(len(kappa), sum(L for L, _ in pieces) / len(kappa))
     h = heading + np.concatenate([[0.0], np.cumsum(kappa * ds)])
     mid = 0.5 * (h[1:] + h[:-1])  # midpoint rule keeps arcs on their circle to O(ds^2)
@@ -155,7 +156,7 @@ def add_road(b: MapBuilder, ref: np.ndarray, spec: RoadSpec) -> RoadLanes:
     bwd = [b.add_lane(offset(back_ref, -(i + 0.5) * w), width=w, speed_limit=spec.speed_limit, road_id=rid)
            for i in range(spec.lanes_backward)]
     for ids in (fwd, bwd):
-        for left, right in zip(ids[:-1], ids[1:]):
+        for left, right in pairwise(ids):
             b.lanes[left].right, b.lanes[right].left = right, left
     right = spec.lanes_forward * w + spec.shoulder
     left = spec.lanes_backward * w + spec.shoulder

@@ -34,7 +34,14 @@ from gfexp.world.episode import Placer, Setup, cut_records, simulate
 from gfexp.world.expert import FRONT_M
 from gfexp.world.intersections import Intersection, add_intersection, turn_of
 from gfexp.world.map import MapBuilder, RoadSpec, add_merge, add_road, reference_line
-from gfexp.world.records import CURRENT_INDEX, NUM_STEPS, STEPS_PER_POSE, AgentType, LightState, SceneRecord
+from gfexp.world.records import (
+    CURRENT_INDEX,
+    NUM_STEPS,
+    STEPS_PER_POSE,
+    AgentType,
+    LightState,
+    SceneRecord,
+)
 from gfexp.world.traffic import DT, Path, lane_change, light_schedule
 
 KINDS = ("free_driving", "turn_protected", "turn_unprotected", "merge", "overtake", "emergency_cut_in",
@@ -56,7 +63,7 @@ class WorldConfig(Strict):
     arm_length: float = Field(160.0, ge=120.0, le=400.0)  # m, roads and intersection arms
 
     @classmethod
-    def parse(cls, data: dict | None, *, file: str | None = None, prefix: str = "world") -> "WorldConfig":
+    def parse(cls, data: dict | None, *, file: str | None = None, prefix: str = "world") -> WorldConfig:
         """Validate a mapping; errors name the dotted key, the value and what is allowed."""
         try:
             return cls(**(data or {}))

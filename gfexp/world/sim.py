@@ -23,10 +23,26 @@ import shapely
 
 from gfexp.errors import UserError
 from gfexp.world import control
-from gfexp.world.episode import Setup, Trace, advance, agent_boxes, cut_records, static_discs, traffic_step
+from gfexp.world.episode import (
+    Setup,
+    Trace,
+    advance,
+    agent_boxes,
+    cut_records,
+    static_discs,
+    traffic_step,
+)
 from gfexp.world.expert import FRONT_M
 from gfexp.world.records import (
-    CURRENT_INDEX, EGO_STATE_DIM, NUM_STEPS, AgentType, Ego, LightState, SceneRecord, box_corners, ego_box,
+    CURRENT_INDEX,
+    EGO_STATE_DIM,
+    NUM_STEPS,
+    AgentType,
+    Ego,
+    LightState,
+    SceneRecord,
+    box_corners,
+    ego_box,
     wrap_angle,
 )
 from gfexp.world.scenarios import WorldConfig, build_setup
@@ -90,7 +106,7 @@ class World:
         if not 1 <= steps <= 5 * len(plan):
             raise UserError("steps out of range", key="steps", value=steps, allowed=[f"1..{5 * len(plan)}"])
         driven = control.simulate_plan(self._ego[-1][None], plan[None])[0]
-        info = dict(collision=False, collision_type=None, collided_agent=None, off_road=False, red_light=False)
+        info = {"collision": False, "collision_type": None, "collided_agent": None, "off_road": False, "red_light": False}
         for k in range(1, steps + 1):
             self._advance_traffic()
             self._ego_next(driven[k])

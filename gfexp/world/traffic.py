@@ -58,7 +58,7 @@ class Path:
 
     @classmethod
     def from_points(cls, pts: np.ndarray, lanes: np.ndarray | None = None,
-                    limits: np.ndarray | None = None) -> "Path":
+                    limits: np.ndarray | None = None) -> Path:
         """Resample points [M, 2] (with per-point lane ids and speed limits) every DS metres."""
         pts = np.asarray(pts, np.float64)
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
@@ -76,7 +76,7 @@ class Path:
         return cls(xy, heading, kappa, lim.astype(np.float64), lane)
 
     @classmethod
-    def from_lanes(cls, m: MapRecord, lane_ids: tuple[int, ...] | list[int]) -> "Path":
+    def from_lanes(cls, m: MapRecord, lane_ids: tuple[int, ...] | list[int]) -> Path:
         """Concatenated centrelines of consecutive lanes (successors)."""
         pts, lanes, lims = [], [], []
         for i, lid in enumerate(lane_ids):
@@ -144,7 +144,7 @@ def lane_change(a: Path, b: Path, s_start: float, length: float) -> Path:
 def stop_positions(path: Path, lights: list[TrafficLight], m: MapRecord) -> list[tuple[float, int]]:
     """(arc length of the stop line, light id) for every light governing a lane on the path."""
     out = []
-    on_path = set(int(x) for x in np.unique(path.lane))
+    on_path = {int(x) for x in np.unique(path.lane)}
     for light in lights:
         if on_path & set(light.lane_ids):
             s = float(path.project(light.stop_line.mean(axis=0, keepdims=True))[0])
@@ -167,18 +167,18 @@ class Discs:
     centre: np.ndarray  # [A, 2] current centre of each owner
     n_now: int = 0  # the first n_now discs are the current ones (the rest are predictions)
 
-    def head(self) -> "Discs":
+    def head(self) -> Discs:
         """Only the current discs."""
         n = self.n_now
         return Discs(self.xy[:n], self.r[:n], self.vel[:n], self.owner[:n], self.centre, n)
 
     @staticmethod
-    def concat(parts: list["Discs"]) -> "Discs":
+    def concat(parts: list[Discs]) -> Discs:
         shift, out = 0, []
         for p in parts:
             out.append(p.owner + shift)
             shift += len(p.centre)
-        cat = lambda name, shape: (np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
+        cat = lambda name, shape: (np.concatenate([getattr(p, name) for p in parts])
                                    if parts else np.zeros(shape))
         return Discs(cat("xy", (0, 2)), cat("r", (0,)), cat("vel", (0, 2)),
                      np.concatenate(out).astype(np.int64) if parts else np.zeros(0, np.int64),
@@ -231,7 +231,7 @@ class Corridors:
     envelope: np.ndarray  # [N, Kmax] highest speed from which every cap ahead is reachable braking at b
 
     @classmethod
-    def of(cls, paths: list[Path], p: IDMParams) -> "Corridors":
+    def of(cls, paths: list[Path], p: IDMParams) -> Corridors:
         n, kmax = len(paths), max((len(q.xy) for q in paths), default=1)
         xy, h, cap = np.zeros((n, kmax, 2)), np.zeros((n, kmax)), np.zeros((n, kmax))
         for i, q in enumerate(paths):

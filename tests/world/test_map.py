@@ -3,7 +3,15 @@ import pytest
 import shapely
 
 from gfexp.world.intersections import add_intersection, turn_of
-from gfexp.world.map import MapBuilder, RoadSpec, add_merge, add_road, bezier, reference_line, smoothstep
+from gfexp.world.map import (
+    MapBuilder,
+    RoadSpec,
+    add_merge,
+    add_road,
+    bezier,
+    reference_line,
+    smoothstep,
+)
 from gfexp.world.records import wrap_angle
 
 

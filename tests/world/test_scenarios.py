@@ -6,7 +6,14 @@ from gfexp.errors import UserError
 from gfexp.registry import SCENARIO
 from gfexp.world.expert import FRONT_M
 from gfexp.world.records import (
-    CURRENT_INDEX, EGO_STATE_DIM, NUM_STEPS, AgentType, Ego, LightState, SceneRecord, wrap_angle,
+    CURRENT_INDEX,
+    EGO_STATE_DIM,
+    NUM_STEPS,
+    AgentType,
+    Ego,
+    LightState,
+    SceneRecord,
+    wrap_angle,
 )
 from gfexp.world.scenarios import KINDS, WorldConfig, generate_episode, sample_kinds
 from gfexp.world.traffic import Path

@@ -3,7 +3,16 @@ import pytest
 
 from gfexp.world.records import LightState
 from gfexp.world.traffic import (
-    DS, Discs, IDMParams, Path, Pedestrians, Vehicles, box_discs, idm, lane_change, light_schedule,
+    DS,
+    Discs,
+    IDMParams,
+    Path,
+    Pedestrians,
+    Vehicles,
+    box_discs,
+    idm,
+    lane_change,
+    light_schedule,
 )
 
 G, Y, R = LightState.GREEN, LightState.YELLOW, LightState.RED
@@ -20,7 +29,10 @@ def _fleet(paths, s, v, stops=None):
                     length=np.full(n, 4.5), width=np.full(n, 1.9), stops=stops or [[] for _ in paths])
 
 
-def _run(fleet, steps, others=None, lights=np.zeros(0, np.int8)):
+NO_LIGHTS = np.zeros(0, np.int8)
+
+
+def _run(fleet, steps, others=None, lights=NO_LIGHTS):
     for _ in range(steps):
         discs = Discs.concat([fleet.discs()] + ([others] if others is not None else []))
         fleet.step(discs, 0, lights)
