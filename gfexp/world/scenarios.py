@@ -237,9 +237,9 @@ def emergency_cut_in(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     s0 = cfg.arm_length * 0.5
     s_ego_cut = s0 + v * k_cut * DT
     v_cut = v - rng.uniform(2.0, 4.0)
-    gap = rng.uniform(3.0, 7.0)
+    gap = v * rng.uniform(0.35, 0.65)  # 0.35-0.65 s ahead of the ego's bumper: hard but avoidable
     s_cut = s_ego_cut + FRONT_M + gap + 2.3  # cutter centre when it starts to move over
-    cutter = lane_change(other, path, s_cut, rng.uniform(14.0, 18.0))
+    cutter = lane_change(other, path, s_cut, max(v_cut, 6.0) * rng.uniform(1.4, 1.9))  # a 1.4-1.9 s swerve
     pl = _placer(b, rng, path, s0, v)
     j = pl.vehicle(cutter, s_cut - v_cut * k_cut * DT, v_cut, announced=False)
     for lane in road.backward:
