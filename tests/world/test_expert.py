@@ -78,3 +78,16 @@ def test_expert_log_is_trackable_by_the_lqr_controller():
         driven = control.simulate_plan(now[None], plan[None])[0]
         err = np.linalg.norm(driven[:, :2] - rec.ego_log[CURRENT_INDEX:, :2], axis=1)
         assert err.max() < 1.5
+
+
+@pytest.mark.parametrize("world", [{"lanes": 1, "lane_width": 2.8}, {"speed_limit": 20.0, "max_curvature": 1 / 80},
+                                   {"traffic_density": 3.0, "pedestrian_density": 4.0, "lanes": 3}])
+def test_expert_stays_safe_across_world_configs(world):
+    bad = []
+    for kind in KINDS:
+        for seed in range(2):
+            rec = generate_episode(kind, 2000 + seed, samples=1, world=world)[0]
+            off, hits = _violations(rec)
+            if len(off) or hits:
+                bad.append((kind, seed, off[:3].tolist(), hits[:3]))
+    assert bad == []
