@@ -135,11 +135,16 @@ class World:
         view = _shifted(s, start)
         rec = cut_records(view, trace, 1)[0]
         rec.command = _command(self._route, self._route_s(self._ego[-1]), float(self._ego[-1][Ego.VX]))
-        rec.token = f"{self.kind}-{self.seed:06d}-cl{self._closed}"
+        rec.token = self._token(self._closed)
+        # the snapshot 0.5 s earlier (two-frame comfort), if the loop was there
+        rec.prev_token = self._token(self._closed - 5) if self._closed >= 5 else None
         rec.meta = dict(rec.meta, closed_loop_step=self._closed)
         return rec
 
     # ---- internals ----------------------------------------------------------------------------
+
+    def _token(self, step: int) -> str:
+        return f"{self.kind}-{self.seed:06d}-cl{step}"
 
     def _record(self, ego_state: np.ndarray) -> None:
         b, v = agent_boxes(self.setup)

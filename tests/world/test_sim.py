@@ -43,7 +43,8 @@ def test_following_the_route_makes_progress_without_incident():
     assert total == pytest.approx(8 * 0.5 * w.snapshot().ego_log[0, Ego.VX], rel=0.25)
     assert info.step == 40 and not info.done
     rec = w.snapshot()
-    assert rec.prev_token is None and rec.token.endswith("cl40")
+    assert rec.token.endswith("cl40") and rec.prev_token.endswith("cl35")
+    assert w.reset().prev_token is None
 
 
 def test_driving_off_the_road_is_reported():
