@@ -5,7 +5,7 @@ the JOB registry entry named by `cfg.job`, checks its metrics and writes `metric
 `status.json` (done, or failed with the traceback). Exit status 0 done, 1 failed.
 
 Built-in jobs: `train_eval` (the default: gfexp.train.train, then gfexp.eval.commands.evaluate,
-plus `params_m`) and `train_eval_cost` (the same, plus `flops_g` and `latency_ms`).
+plus `params_m`) and `train_eval_cost` (the same, plus `flops_g`, `macs_g` and `latency_ms`).
 
 A job is `fn(cfg: ExperimentConfig, run_dir: Path) -> dict[str, float]`, registered with
 `@JOB.register(name)`. It may write more files into `run_dir` (`scenes.csv`, `checkpoint.pt`).
@@ -52,12 +52,13 @@ def train_eval(cfg, run_dir: Path) -> dict[str, float]:
 
 @JOB.register("train_eval_cost")
 def train_eval_cost(cfg, run_dir: Path) -> dict[str, float]:
-    """`train_eval`, plus the inference cost for tables that show it: `flops_g`, `latency_ms`."""
+    """`train_eval`, plus the inference cost for tables that show it: `flops_g`, `macs_g`, `latency_ms`."""
     return {**train_eval(cfg, run_dir), **inference_cost(cfg)}
 
 
 def inference_cost(cfg, *, runs: int = 20) -> dict[str, float]:
-    """GFLOPs and median latency (ms) of one inference forward, batch 1, at the config's preset.
+    """GFLOPs (2 x MACs), GMACs (the paper's "GFLOPs") and median latency (ms) of one inference
+    forward, batch 1, at the config's preset.
 
     Cost depends on shapes, not on weights, so a fresh planner and a random sample do; on a shared
     machine the latency is only indicative (`gfexp bench latency` is the careful measurement).
@@ -70,7 +71,7 @@ def inference_cost(cfg, *, runs: int = 20) -> dict[str, float]:
     feats, _ = collate([random_sample(Preset.get(cfg.data.preset), seed=cfg.seed)])
     flops = count_flops(planner, feats, build_map=False)
     latency = planner_latency(planner, feats, warmup=3, runs=runs)
-    return {"flops_g": flops.gflops, "latency_ms": latency.median_ms}
+    return {"flops_g": flops.gflops, "macs_g": flops.gmacs, "latency_ms": latency.median_ms}
 
 
 def _fresh_planner(cfg):

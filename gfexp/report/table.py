@@ -147,10 +147,17 @@ def _paper(source, sweep_file: str | None) -> dict[str, dict[str, float]]:
         return {}
     if isinstance(source, dict):
         return source
-    path = Path(source)
+    # "file.yaml#section" picks one table of a file holding several (baselines/paper.yaml).
+    file, _, section = str(source).partition("#")
+    path = Path(file)
     if not path.is_absolute() and sweep_file:
         path = Path(sweep_file).parent / path
     data = read_yaml(path)
+    if section:
+        if not isinstance(data, dict) or section not in data:
+            raise UserError("no such table in the paper numbers", file=str(path), key="table.paper",
+                            value=section, allowed=sorted(data) if isinstance(data, dict) else [])
+        data = data[section]
     if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
         raise UserError("paper numbers must map row label -> {metric: value}", file=str(path),
                         key="table.paper")

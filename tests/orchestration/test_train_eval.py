@@ -48,4 +48,5 @@ def test_inference_cost_grows_with_the_backend_width():
 
     small, large = cost(32), cost(128)
     assert 0 < small["flops_g"] < large["flops_g"]
+    assert small["macs_g"] == small["flops_g"] / 2  # the paper's "GFLOPs" are MACs
     assert small["latency_ms"] > 0 and large["latency_ms"] > 0

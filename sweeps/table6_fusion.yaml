@@ -1,0 +1,22 @@
+# Table 6 of the paper: flatten (TransFuser), dense BEV and Gaussian fusion under the same
+# backbones and head; parameters, FLOPs (MACs, the paper's convention), map mIoU, EPDMS, latency.
+name: table6_fusion
+base: base/paper.yaml
+variants:  # job train_eval_cost also measures macs_g (the paper's GFLOPs) and latency_ms at batch 1
+  flatten:  {job: train_eval_cost, model.fusion: {name: flatten}, model.head: {name: mlp}}
+  bev:      {job: train_eval_cost, model.fusion: {name: bev}, model.head: {name: mlp}}
+  gaussian: {job: train_eval_cost, model.head: {name: mlp}}
+seeds: [0, 1, 2]
+metrics:
+  - {name: miou, goal: max}
+  - {name: epdms, goal: max}
+table:
+  rows: [variant]
+  metrics: [miou, epdms]
+  extras: [params_m, macs_g, latency_ms]
+  paper: ../baselines/paper.yaml#table6_fusion
+  scale: {epdms: 100}
+  digits: 2
+  caption: "Fusion methods with the same backbones and head"
+engine: {name: local, jobs: 1}
+resources: {cpus: 8, gpus: 1}

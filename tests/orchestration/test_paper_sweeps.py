@@ -1,0 +1,37 @@
+"""Every committed sweep validates (all its runs, components and paper-number tables) and expands
+to the runs the paper's tables have."""
+
+from pathlib import Path
+
+import pytest
+
+from gfexp.report.table import _paper
+from gfexp.sweep import load_sweep
+
+SWEEPS = sorted((Path(__file__).parents[2] / "sweeps").glob("*.yaml"))
+RUNS = {"smoke": 6, "table4_ablation": 18, "table6_fusion": 9, "appendix_c_gaussians": 9,
+        "appendix_c_blocks": 9, "appendix_c_stages": 9}
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=[p.stem for p in SWEEPS])
+def test_sweep_validates_and_expands(path):
+    sweep = load_sweep(path)
+    assert len(sweep.runs) == RUNS[path.stem]
+    assert len({run.id for run in sweep.runs}) == len(sweep.runs)
+    table = sweep.spec.table
+    if table is not None and table.paper is not None:
+        paper = _paper(table.paper, str(path))
+        labels = {run.axes[table.rows[0]] for run in sweep.runs}
+        assert labels == set(map(str, paper)), "every row has the paper's numbers beside it"
+
+
+def test_table4_rows_switch_what_the_paper_says():
+    sweep = load_sweep(SWEEPS[0].parent / "table4_ablation.yaml")
+    models = {r.axes["variant"]: r.config["model"] for r in sweep.runs if str(r.axes["seed"]) == "0"}
+    assert models["transfuser"]["fusion"]["name"] == "flatten" and models["transfuser"]["head"]["name"] == "mlp"
+    full = models["gaussian_full"]
+    assert (full["fusion"]["name"], full["head"]["name"], full["agent_head"]) == ("gaussian", "cascade", False)
+    assert full["fusion"]["params"]["implicit"] is True and full["head"]["params"]["stages"] == 2
+    assert models["gaussian_explicit_cascade"]["fusion"]["params"]["implicit"] is False
+    assert models["gaussian_explicit_implicit"]["head"]["name"] == "mlp"
+    assert models["gaussian_full_agent"]["agent_head"] is True
