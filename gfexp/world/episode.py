@@ -207,14 +207,20 @@ class Placer:
         return len(self._veh) - 1
 
     def stream(self, path: Path, s_from: float, s_to: float, v: float, per_100m: float,
-               clear: list[tuple[float, float]] = ()) -> list[int]:
-        """Vehicles along a path at random spacing (at least a safe IDM gap), avoiding `clear` ranges."""
+               clear: list[tuple[float, float]] = (), keep_out=None) -> list[int]:
+        """Vehicles along a path at random spacing (at least a safe IDM gap), avoiding `clear` ranges.
+
+        Args:
+            keep_out: optional predicate (s, speed) -> bool vetoing a vehicle (e.g. one that would
+                meet the ego at the wrong moment).
+        """
         out, s = [], s_from + self.rng.uniform(0, 20)
         if per_100m <= 0:
             return out
         while s < min(s_to, path.length - 10):
             speed = v * self.rng.uniform(0.85, 1.0)
-            if not any(a <= s <= b for a, b in clear) and self._in_focus(path.pose(s)[:2]):
+            vetoed = keep_out is not None and keep_out(s, speed)
+            if not vetoed and not any(a <= s <= b for a, b in clear) and self._in_focus(path.pose(s)[:2]):
                 out.append(self.vehicle(path, s, speed))
             s += max(v * 1.6 + 9.0, 100.0 / per_100m * self.rng.uniform(0.6, 1.4))
         return out

@@ -212,9 +212,17 @@ def overtake(rng, cfg: WorldConfig, n_steps: int) -> Setup:
     for k in range(3):
         pc = a.pose(s_block - 5.0 - 2.5 * k)
         pl.static([pc[0], pc[1], pc[2], 0.4, 0.4])
+    # oncoming cars do not pass the ego while it swerves (NAVSIM's TTC, with the ego in two lanes,
+    # counts any car its 1 s projection touches, and the tracked swerve overshoots a little)
+    t_change = np.array([(s_change - s0) / v, (s_change + change_len - s0) / v + 1.5])
+    x_ego = path.pose(s0 + v * np.linspace(*t_change, 8))[:, 0]
+
+    def meets_ego(q: Path):
+        return lambda s, speed: bool(np.abs(q.pose(s)[0] - speed * np.linspace(*t_change, 8) - x_ego).min() < 35.0)
+
     for lane in road.backward:
         q = Path.from_lanes(b, [lane])
-        pl.stream(q, 0.0, q.length, cfg.speed_limit * 0.9, cfg.traffic_density * 0.8)
+        pl.stream(q, 0.0, q.length, cfg.speed_limit * 0.9, cfg.traffic_density * 0.8, keep_out=meets_ego(q))
     q = Path.from_lanes(b, [dst])
     pl.stream(q, s0 + 110, q.length, v, cfg.traffic_density * 0.5)  # target lane: only far ahead
     _dressing(pl, b, cfg)
