@@ -126,8 +126,12 @@ def simulate(setup: Setup, n_steps: int) -> Trace:
     vel = np.full((setup.num_agents, n_steps, 2), np.nan)
     ego_s, ego_v, ego_a = np.zeros(n_steps), np.zeros(n_steps), np.zeros(n_steps)
     static = static_discs(setup)
+    nv, n_moving = len(setup.vehicles), len(setup.vehicles) + len(setup.pedestrians)
+    boxes[n_moving:] = setup.statics[:, None]
+    vel[n_moving:] = 0.0
     for t in range(n_steps):
-        boxes[:, t], vel[:, t] = agent_boxes(setup)
+        boxes[:nv, t], vel[:nv, t] = setup.vehicles.boxes(), setup.vehicles.velocity()
+        boxes[nv:n_moving, t], vel[nv:n_moving, t] = setup.pedestrians.boxes(), setup.pedestrians.velocity()
         ego_s[t], ego_v[t], ego_a[t] = ex.s, ex.v, ex.a
         if t < n_steps - 1:
             advance(setup, t, static)

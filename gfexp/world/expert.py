@@ -116,8 +116,7 @@ class Expert:
     def state(self) -> np.ndarray:
         key = (self.s, self.v, self.a)
         if self._state is None or self._state[0] != key:
-            self._state = (key, states_on_path(self.path, np.array([self.s]), np.array([self.v]),
-                                               np.array([self.a]))[0])
+            self._state = (key, _state_at(self.path, self.s, self.v, self.a))
         return self._state[1]
 
     def box(self) -> np.ndarray:
@@ -265,6 +264,18 @@ def _time_to(d: float, v: float, a: float) -> float:
     """Time to cover d metres from speed v accelerating at a (no speed limit)."""
     d = max(d, 0.0)
     return (-v + np.sqrt(v * v + 2 * a * d)) / a
+
+
+def _state_at(path: Path, s: float, v: float, a: float) -> np.ndarray:
+    """`states_on_path` for one state, in scalar arithmetic (it runs every step)."""
+    u = min(max(s / DS, 0.0), len(path.xy) - 1.0)
+    i = min(int(u), len(path.xy) - 2)
+    f = u - i
+    x = path.xy[i, 0] * (1 - f) + path.xy[i + 1, 0] * f
+    y = path.xy[i, 1] * (1 - f) + path.xy[i + 1, 1] * f
+    h = path.heading[i] * (1 - f) + path.heading[i + 1] * f
+    k = path.curvature[i] * (1 - f) + path.curvature[i + 1] * f
+    return np.array([x, y, h, v, 0.0, a, v * v * k, v * k, np.arctan(PACIFICA.wheel_base * k)])
 
 
 def states_on_path(path: Path, s: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
