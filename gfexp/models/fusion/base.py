@@ -90,6 +90,16 @@ def require(ok: bool, message: str, *, key: str, value: Any = None, allowed: Any
         raise UserError(message, key=key, value=value, allowed=allowed)
 
 
+def check_levels(params, *, image, lidar, key: str) -> None:
+    """`point_levels` / `image_levels` must be distinct stage indices of the LiDAR / image backbone."""
+    for name, levels, spec in (("point_levels", params.point_levels, lidar),
+                               ("image_levels", params.image_levels, image)):
+        n = len(spec.out_channels)
+        require(len(levels) > 0 and all(0 <= i < n for i in levels) and len(set(levels)) == len(levels),
+                "levels must be distinct backbone stage indices", key=f"{key}.{name}", value=list(levels),
+                allowed=list(range(n)))
+
+
 # ---- shared layers ---------------------------------------------------------------------------
 
 

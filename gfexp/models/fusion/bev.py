@@ -29,7 +29,8 @@ from torch import nn
 from gfexp.configbase import Strict
 from gfexp.data.contract import LIDAR_RANGE_M, VIEWS, Preset
 from gfexp.models.backbones import Backbone, BackboneSpec, BasicBlock
-from gfexp.models.fusion.base import FFN, FusionBackend, Neck, PosEmbed, bev_cell_centres, per_sample, require
+from gfexp.models.fusion.base import (FFN, FusionBackend, Neck, PosEmbed, bev_cell_centres, check_levels, per_sample,
+                                     require)
 from gfexp.models.ops.deform_attn import MSDeformAttn, MultiViewDeformAttn, flatten_levels, lift_pillars
 from gfexp.models.repr import ReprSpec, SceneRepr
 from gfexp.registry import FUSION
@@ -114,12 +115,7 @@ class BEVFusion(FusionBackend):
         require(params.bev_size % params.token_stride == 0, f"token_stride must divide bev_size ({params.bev_size})",
                 key=f"{key}.token_stride", value=params.token_stride)
         require(params.z_min < params.z_max, "z_min must be below z_max", key=f"{key}.z_max", value=params.z_max)
-        for name, levels, spec in (("point_levels", params.point_levels, lidar),
-                                   ("image_levels", params.image_levels, image)):
-            n = len(spec.out_channels)
-            require(len(levels) > 0 and all(0 <= i < n for i in levels) and len(set(levels)) == len(levels),
-                    "levels must be distinct backbone stage indices", key=f"{key}.{name}", value=list(levels),
-                    allowed=list(range(n)))
+        check_levels(params, image=image, lidar=lidar, key=key)
 
     def spec(self) -> ReprSpec:
         return ReprSpec(dim=self.p.dim, num_tokens=self.token_side ** 2, bev_channels=self.p.dim,

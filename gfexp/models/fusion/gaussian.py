@@ -26,7 +26,7 @@ from torch import nn
 from gfexp.configbase import Strict
 from gfexp.data.contract import LIDAR_RANGE_M, NUM_BEV_CLASSES, VIEWS, Preset
 from gfexp.models.backbones import Backbone, BackboneSpec
-from gfexp.models.fusion.base import FusionBackend, Neck, PosEmbed, bev_cell_centres, image_pos_embed, per_sample, \
+from gfexp.models.fusion.base import FusionBackend, check_levels, Neck, PosEmbed, bev_cell_centres, image_pos_embed, per_sample, \
     require, sine_embed
 from gfexp.models.fusion.gaussian_blocks import ExplicitBranch, ImplicitBranch, Refine, SensorContext, \
     decode_gaussians
@@ -143,12 +143,7 @@ class GaussianFusion(FusionBackend):
                     f"num_heads ({params.num_heads})", key=f"{key}.{name}", value=width)
         require(params.dim % params.num_groups == 0, f"dim must be divisible by num_groups ({params.num_groups})",
                 key=f"{key}.num_groups", value=params.num_groups)
-        for name, levels, spec in (("point_levels", params.point_levels, lidar),
-                                   ("image_levels", params.image_levels, image)):
-            n = len(spec.out_channels)
-            require(len(levels) > 0 and all(0 <= i < n for i in levels) and len(set(levels)) == len(levels),
-                    "levels must be distinct backbone stage indices", key=f"{key}.{name}", value=list(levels),
-                    allowed=list(range(n)))
+        check_levels(params, image=image, lidar=lidar, key=key)
         require(params.z_min < params.z_max, "z_min must be below z_max", key=f"{key}.z_max", value=params.z_max)
         lo, hi = params.scale_range
         require(0 < lo < hi, "scale_range must be 0 < low < high", key=f"{key}.scale_range", value=[lo, hi])
