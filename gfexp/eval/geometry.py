@@ -122,9 +122,10 @@ def build_geometry(record: SceneRecord, cfg: ScorerConfig, reach: float = np.inf
     """
     lanes = record.map.lanes
     ego_xy = record.ego_pose[:2]
-    ids = sorted(lid for lid in lanes if _within(lanes[lid].centerline, ego_xy, reach))
+    lanes_map = _map_lanes(record.map)
+    ids = [lid for lid, ok in zip(lanes_map.ids, _within_all(lanes_map.boxes, ego_xy, reach)) if ok]
     index = {lid: i for i, lid in enumerate(ids)}
-    polys, lines = zip(*[_lane_shapes(lanes[i]) for i in ids]) if ids else ((), ())
+    polys, lines = zip(*[lanes_map.shape(i) for i in ids]) if ids else ((), ())
     for g in [record.map.drivable] + list(record.map.intersections):
         shapely.prepare(g)
     in_int = np.array([lanes[i].in_intersection for i in ids], bool)
@@ -185,6 +186,54 @@ def _lane_shapes(lane) -> tuple:
         return poly, Polyline(lane.centerline)
 
     return _cached(_lane_key(lane), build)
+
+
+class _MapLanes:
+    """Per-map lane table: sorted ids, centreline bounding boxes [L, 4] and lane shapes.
+
+    Held by `_MAP_CACHE` under the map object's id together with the map and its lanes dict
+    themselves (so the id cannot be reused while the entry lives); an entry is used only while
+    the map still holds the very same lanes dict, lane objects and centreline arrays.
+    """
+
+    def __init__(self, map_record):
+        self.map, self.lanes = map_record, map_record.lanes
+        self.ids = sorted(self.lanes)
+        self.members = [(self.lanes[i], self.lanes[i].centerline) for i in self.ids]
+        self.boxes = np.array([np.r_[np.min(cl, 0), np.max(cl, 0)] for _, cl in self.members],
+                              float).reshape(-1, 4)
+        self.shapes: dict[int, tuple] = {}
+
+    def valid_for(self, map_record) -> bool:
+        lanes = map_record.lanes
+        return (self.map is map_record and self.lanes is lanes and len(lanes) == len(self.ids)
+                and all(lanes.get(i) is lane and lane.centerline is cl
+                        for i, (lane, cl) in zip(self.ids, self.members)))
+
+    def shape(self, lid: int) -> tuple:
+        if lid not in self.shapes:
+            self.shapes[lid] = _lane_shapes(self.lanes[lid])
+        return self.shapes[lid]
+
+
+_MAP_CACHE: dict[int, _MapLanes] = {}
+_MAP_CACHE_SIZE = 64
+
+
+def _map_lanes(map_record) -> _MapLanes:
+    entry = _MAP_CACHE.get(id(map_record))
+    if entry is None or not entry.valid_for(map_record):
+        if len(_MAP_CACHE) >= _MAP_CACHE_SIZE:
+            _MAP_CACHE.pop(next(iter(_MAP_CACHE)))
+        entry = _MAP_CACHE[id(map_record)] = _MapLanes(map_record)
+    return entry
+
+
+def _within_all(boxes: np.ndarray, centre: np.ndarray, reach: float) -> np.ndarray:
+    """`_within` for every lane box [L, 4] at once: [L] bool."""
+    lo, hi = boxes[:, :2] - centre, boxes[:, 2:] - centre
+    gap = np.maximum(np.maximum(lo, -hi), 0.0)
+    return np.hypot(gap[:, 0], gap[:, 1]) <= reach + 5.0
 
 
 def _agents_within(boxes: np.ndarray, centre: np.ndarray, reach: float) -> np.ndarray:
@@ -290,8 +339,11 @@ def _initially_overlapping(record: SceneRecord, boxes0: np.ndarray, valid0: np.n
 
     ego = np.broadcast_to(ego_box(record.ego_log[CURRENT_INDEX]), boxes0.shape)
     out = np.zeros(len(boxes0), bool)
-    if valid0.any():
-        out[valid0] = boxes_overlap(ego[valid0], boxes0[valid0])
+    # boxes whose bounding circles are apart cannot overlap
+    d = np.hypot(ego[:, 0] - boxes0[:, 0], ego[:, 1] - boxes0[:, 1])
+    ask = valid0 & (d <= 0.5 * np.hypot(ego[:, 3], ego[:, 4]) + 0.5 * np.hypot(boxes0[:, 3], boxes0[:, 4]))
+    if ask.any():
+        out[ask] = boxes_overlap(ego[ask], boxes0[ask])
     return out
 
 
@@ -342,13 +394,20 @@ def ego_areas(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig, *,
 
 
 def _in_lanes(geo: SceneGeometry, xy: np.ndarray) -> np.ndarray:
-    """[M, L] bool: point inside (or on) each lane polygon; bounding boxes pre-filter."""
-    out = np.zeros((len(xy), geo.num_lanes), bool)
-    for i, (poly, (x0, y0, x1, y1)) in enumerate(zip(geo.lane_polys, geo.lane_bounds)):
-        near = np.nonzero((xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1))[0]
-        if len(near):
-            out[near, i] = shapely.intersects_xy(poly, xy[near, 0], xy[near, 1])
-    return out
+    """[M, L] bool: point inside (or on) each lane polygon; bounding boxes pre-filter.
+
+    One vectorised `intersects_xy` call over every (point, lane) pair whose bounding box holds
+    the point (the polygons are prepared).
+    """
+    b = geo.lane_bounds
+    x, y = xy[:, 0:1], xy[:, 1:2]
+    near = (x >= b[:, 0]) & (x <= b[:, 2]) & (y >= b[:, 1]) & (y <= b[:, 3])  # [M, L]
+    m, i = np.nonzero(near)
+    if len(m):
+        polys = np.empty(geo.num_lanes, dtype=object)
+        polys[:] = geo.lane_polys
+        near[m, i] = shapely.intersects_xy(polys[i], xy[m, 0], xy[m, 1])
+    return near
 
 
 def _lane_deviation(geo: SceneGeometry, centres: np.ndarray, centre_lanes: np.ndarray, n: int) -> np.ndarray:

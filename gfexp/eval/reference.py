@@ -108,20 +108,50 @@ def _red_stop_lines(geo: SceneGeometry, frame: PathFrame, steps: int) -> np.ndar
     of the path: connectors that share our entry but turn elsewhere keep their own light.
     """
     rec = geo.record
-    rows, lanes = [], []
-    for row, light in enumerate(rec.map.lights):
-        for lid in light.lane_ids:
-            if lid in rec.map.lanes:
-                rows.append(row)
-                lanes.append(rec.map.lanes[lid])
-    if not lanes:
+    rows, entry = _stop_lines_on_path(rec.map, frame.path)
+    if rows is None:
         return np.full((steps + 1, 0), np.inf)
-    probes = np.stack([_point_along(lane.centerline, d) for lane in lanes for d in (0.0, 5.0)])
-    s, lat, _ = frame.project(probes)
-    half = np.repeat([lane.width / 2 for lane in lanes], 2)
-    on_path = (np.abs(lat) <= half).reshape(-1, 2).all(-1)
-    states = rec.light_states[np.asarray(rows)[on_path], CURRENT_INDEX:CURRENT_INDEX + steps + 1]
-    return np.where(states.T == LightState.RED, s[::2][on_path][None], np.inf)
+    states = rec.light_states[rows, CURRENT_INDEX:CURRENT_INDEX + steps + 1]
+    return np.where(states.T == LightState.RED, entry[None], np.inf)
+
+
+_STOP_CACHE: dict[tuple[int, int], tuple] = {}  # (id(map), id(path)) -> (map, path, lights, lane refs, result)
+_STOP_CACHE_SIZE = 256
+
+
+def _stop_lines_on_path(map_record, path: Polyline):
+    """(light rows [Z'], entry arc lengths [Z']) of the governed lanes on the path; (None, None) if
+    no light governs a lane of the map. Cached per (map, path) object pair; the entry holds both
+    objects and is used only while the map's lights and governed lanes are the same objects."""
+    key = (id(map_record), id(path))
+    hit = _STOP_CACHE.get(key)
+    if hit is not None:
+        m, p, lights, refs, result = hit
+        if (m is map_record and p is path and len(lights) == len(map_record.lights)
+                and all(a is b and ids is b.lane_ids for (a, ids), b in zip(lights, map_record.lights))
+                and all(map_record.lanes.get(lid) is lane and getattr(lane, "centerline", None) is cl
+                        for lid, lane, cl in refs)):
+            return result
+    rows, lanes = [], []
+    for row, light in enumerate(map_record.lights):
+        for lid in light.lane_ids:
+            if lid in map_record.lanes:
+                rows.append(row)
+                lanes.append(map_record.lanes[lid])
+    if not lanes:
+        result = (None, None)
+    else:
+        probes = np.stack([_point_along(lane.centerline, d) for lane in lanes for d in (0.0, 5.0)])
+        s, lat, _ = PathFrame(path, np.zeros(len(path.s))).project(probes)
+        half = np.repeat([lane.width / 2 for lane in lanes], 2)
+        on_path = (np.abs(lat) <= half).reshape(-1, 2).all(-1)
+        result = (np.asarray(rows)[on_path], s[::2][on_path])
+    if len(_STOP_CACHE) >= _STOP_CACHE_SIZE:
+        _STOP_CACHE.pop(next(iter(_STOP_CACHE)))
+    refs = [(lid, map_record.lanes.get(lid), getattr(map_record.lanes.get(lid), "centerline", None))
+            for light in map_record.lights for lid in light.lane_ids]
+    _STOP_CACHE[key] = (map_record, path, [(light, light.lane_ids) for light in map_record.lights], refs, result)
+    return result
 
 
 def _point_along(line: np.ndarray, dist: float) -> np.ndarray:
