@@ -69,10 +69,19 @@ def find_conflicts(route: Path, vehicles: Vehicles, clearance: float = 2.6) -> l
     """Conflicts between the route and each vehicle path that the vehicle is not already on."""
     out = []
     r = route.xy[::2]
+    if len(r) == 0:
+        return out
+    lo, hi = r.min(axis=0) - (clearance + 1e-6), r.max(axis=0) + (clearance + 1e-6)
+    rx, ry = r[:, 0:1], r[:, 1:2]
+    c2 = clearance ** 2
     for j, q in enumerate(vehicles.paths):
         qq = q.xy[::2]
-        d2 = ((r[:, None] - qq[None]) ** 2).sum(-1)
-        close = d2 < clearance ** 2
+        # only samples inside the route's bounding box (grown by the clearance) can be close
+        box = (qq[:, 0] > lo[0]) & (qq[:, 0] < hi[0]) & (qq[:, 1] > lo[1]) & (qq[:, 1] < hi[1])
+        if not box.any():
+            continue
+        dx, dy = rx - qq[None, :, 0], ry - qq[None, :, 1]
+        close = dx * dx + dy * dy < c2  # == ((r[:, None] - qq[None]) ** 2).sum(-1) < clearance ** 2
         if not close.any():
             continue
         kj = int(vehicles.s[j] / DS / 2)

@@ -194,15 +194,26 @@ def box_discs(boxes: np.ndarray, vel: np.ndarray, future: list[np.ndarray] = ())
     a = len(boxes)
     if a == 0:
         return Discs(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 2)))
+    h = 1 + len(future)
     l, w = boxes[:, 3], boxes[:, 4]
     off = np.maximum(l / 2 - w / 2, 0.0)
-    poses = np.stack([boxes[:, :3]] + list(future))  # [H, A, 3]
-    u = np.stack([np.cos(poses[..., 2]), np.sin(poses[..., 2])], axis=-1)  # [H, A, 2]
-    f = np.array([-1.0, 0.0, 1.0])[None, :, None, None]
-    xy = poses[:, None, :, :2] + f * (off[:, None] * u)[:, None]  # [H, 3, A, 2]: rear, centre, front
-    n = 3 * len(poses)
-    return Discs(xy.reshape(-1, 2), np.tile(w / 2, n), np.tile(vel, (n, 1)), np.tile(np.arange(a), n),
+    poses = np.empty((h, a, 3))  # [H, A, 3]
+    poses[0] = boxes[:, :3]
+    for k, f in enumerate(future):
+        poses[k + 1] = f
+    heading = poses[..., 2]
+    d = np.empty((h, 1, a, 2))  # off * (cos, sin) of each pose
+    d[:, 0, :, 0] = np.cos(heading)
+    d[:, 0, :, 1] = np.sin(heading)
+    d *= off[:, None]
+    xy = poses[:, None, :, :2] + _REAR_CENTRE_FRONT * d  # [H, 3, A, 2]: rear, centre, front
+    n = 3 * h
+    return Discs(xy.reshape(-1, 2), np.broadcast_to(w / 2, (n, a)).reshape(-1),
+                 np.broadcast_to(vel, (n, a, 2)).reshape(-1, 2), np.broadcast_to(np.arange(a), (n, a)).reshape(-1),
                  boxes[:, :2].copy(), 3 * a)
+
+
+_REAR_CENTRE_FRONT = np.array([-1.0, 0.0, 1.0])[None, :, None, None]
 
 
 # ---- IDM over corridors ---------------------------------------------------------------------------
@@ -229,6 +240,7 @@ class Corridors:
     cap: np.ndarray  # [N, Kmax] speed cap
     last: np.ndarray  # [N] index of the last sample
     envelope: np.ndarray  # [N, Kmax] highest speed from which every cap ahead is reachable braking at b
+    _flat: tuple | None = None  # flat x, y, heading, last - 1, row offsets (built on first use)
 
     @classmethod
     def of(cls, paths: list[Path], p: IDMParams) -> Corridors:
@@ -246,18 +258,26 @@ class Corridors:
 
     def poses(self, s: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Poses [M, 3] at arc lengths s [M] on paths `rows` [M] (default: path i for s[i])."""
-        r = np.arange(len(s)) if rows is None else rows
-        last = self.last[r]
+        if self._flat is None:
+            k = self.xy.shape[1]
+            self._flat = (self.xy[..., 0].reshape(-1), self.xy[..., 1].reshape(-1), self.heading.reshape(-1),
+                          np.maximum(self.last - 1, 0), np.arange(len(self.last), dtype=np.int64) * k)
+        fx, fy, fh, last1, row0 = self._flat
+        if rows is None:
+            last, top, base = self.last[:len(s)], last1[:len(s)], row0[:len(s)]
+        else:
+            last, top, base = self.last[rows], last1[rows], row0[rows]
         u = np.minimum(np.maximum(s / DS, 0.0), last)
-        i = np.minimum(u.astype(np.int64), np.maximum(last - 1, 0))
+        i = np.minimum(u.astype(np.int64), top)
         f = np.minimum(u - i, 1.0)
         j = np.minimum(i + 1, last)
         g = 1.0 - f
-        a, b = self.xy[r, i], self.xy[r, j]
+        i += base
+        j += base
         out = np.empty((len(s), 3))
-        out[:, 0] = a[:, 0] * g + b[:, 0] * f
-        out[:, 1] = a[:, 1] * g + b[:, 1] * f
-        out[:, 2] = self.heading[r, i] * g + self.heading[r, j] * f
+        out[:, 0] = fx[i] * g + fx[j] * f
+        out[:, 1] = fy[i] * g + fy[j] * f
+        out[:, 2] = fh[i] * g + fh[j] * f
         return out
 
     def futures(self, s: np.ndarray, v: np.ndarray, horizons: tuple[float, ...]) -> list[np.ndarray]:
