@@ -1,4 +1,4 @@
-"""Atomic, deterministic file writes shared by the dataset cache and the scene records.
+"""Atomic, deterministic file writes: one place for the run store, the dataset cache and the records.
 
 Writes go to a temporary file in the same folder, then `os.replace` it into place, so a reader (or a
 run killed half-way) never sees a half-written file. `.npz` archives are written with fixed zip
@@ -12,23 +12,32 @@ import json
 import os
 import zipfile
 from pathlib import Path
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+def write_atomic(path: str | Path, data: str | bytes) -> None:
+    """Replace `path` with `data` in one rename (readers see the old or the new file, never half)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
+    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
     os.replace(tmp, path)
 
 
-def atomic_write_json(path: str | Path, obj) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+def write_json(path: str | Path, data: Any) -> None:
+    """Atomically write `data` as JSON; NaN and infinity are refused (they are not JSON)."""
+    write_atomic(path, json.dumps(data, indent=1, allow_nan=False) + "\n")
+
+
+def read_json(path: str | Path) -> Any | None:
+    """The JSON in `path`, or None when it is missing or unreadable (a run killed mid-write)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
 
 
 def npz_bytes(arrays: Mapping[str, np.ndarray], *, compress: bool = True) -> bytes:
@@ -46,4 +55,4 @@ def npz_bytes(arrays: Mapping[str, np.ndarray], *, compress: bool = True) -> byt
 
 
 def write_npz(path: str | Path, arrays: Mapping[str, np.ndarray], *, compress: bool = True) -> None:
-    atomic_write_bytes(path, npz_bytes(arrays, compress=compress))
+    write_atomic(path, npz_bytes(arrays, compress=compress))

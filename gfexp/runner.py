@@ -26,7 +26,8 @@ import traceback
 from pathlib import Path
 
 from gfexp.registry import JOB
-from gfexp.store import Store, now_iso, write_json
+from gfexp.io import write_json
+from gfexp.store import Store, now_iso
 
 if __name__ == "__main__":
     # `python -m gfexp.runner` executes this file as `__main__`; hand over to the real module at

@@ -21,16 +21,17 @@ done only once its metrics are on disk.
 from __future__ import annotations
 
 import fcntl
-import json
 import os
 import socket
 import sqlite3
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Iterator
 
 import yaml
+
+from gfexp.io import read_json, write_atomic, write_json
 
 ID_LENGTH = 16  # hex digits of sha256 kept in run ids: 64 bits, no collision in any real store
 STATES = ("pending", "running", "done", "failed")
@@ -39,25 +40,6 @@ RUN_FILES = ("config.yaml", "status.json", "metrics.json", "scenes.csv", "env.js
 
 
 # ---- atomic files ------------------------------------------------------------------------------
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Replace `path` with `text` in one rename (readers see the old or the new file, never half)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def write_json(path: Path, data: Any) -> None:
-    write_atomic(path, json.dumps(data, indent=1, sort_keys=False, allow_nan=False) + "\n")
-
-
-def read_json(path: Path) -> Any | None:
-    try:
-        return json.loads(Path(path).read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return None
 
 
 def now_iso() -> str:

@@ -22,7 +22,8 @@ from pathlib import Path
 
 from gfexp.bench import Figure
 from gfexp.registry import JOB
-from gfexp.store import Store, write_json
+from gfexp.io import write_json
+from gfexp.store import Store
 
 
 @JOB.register("bench_sleep")

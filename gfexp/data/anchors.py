@@ -15,7 +15,7 @@ from scipy.cluster.vq import kmeans2
 
 from gfexp.data.dataset import SampleDataset
 from gfexp.errors import UserError
-from gfexp.io import atomic_write_bytes
+from gfexp.io import write_atomic
 
 ANCHORS_FILE = "anchors.npy"
 
@@ -41,7 +41,7 @@ def compute_anchors(dataset_dir: str | Path, k: int = 20, *, seed: int = 0) -> n
     anchors = kmeans_anchors(trajs, k, seed=seed)
     buf = io.BytesIO()
     np.save(buf, anchors, allow_pickle=False)
-    atomic_write_bytes(Path(dataset_dir) / ANCHORS_FILE, buf.getvalue())
+    write_atomic(Path(dataset_dir) / ANCHORS_FILE, buf.getvalue())
     return anchors
 
 

@@ -21,7 +21,7 @@ from gfexp.configbase import Strict
 from gfexp.data.config import DataConfig
 from gfexp.data.dataset import MANIFEST, SampleDataset, encode_sample
 from gfexp.errors import UserError
-from gfexp.io import atomic_write_json, write_npz
+from gfexp.io import write_json, write_npz
 from gfexp.progress import progress
 
 SPLITS = ("train", "val", "test")
@@ -110,7 +110,7 @@ def _make_scene(job: tuple) -> tuple[int, list[str]]:
         rec.save(folder / "records" / f"{rec.token}.npz")
         tokens.append(rec.token)
     # The marker is written last: a scene with a marker is complete on disk.
-    atomic_write_json(folder / "scenes" / f"{index:07d}.json", {"kind": kind, "seed": seed, "tokens": tokens})
+    write_json(folder / "scenes" / f"{index:07d}.json", {"kind": kind, "seed": seed, "tokens": tokens})
     return index, tokens
 
 
@@ -151,7 +151,7 @@ def _write_manifest(folder: Path, cfg: GeneratorConfig) -> None:
         scene = json.loads((folder / "scenes" / f"{i:07d}.json").read_text())
         tokens += scene["tokens"]
         kinds[scene["kind"]] = kinds.get(scene["kind"], 0) + 1
-    atomic_write_json(folder / MANIFEST, {
+    write_json(folder / MANIFEST, {
         "config": cfg.model_dump(), "code": code_fingerprint(), "tokens": tokens,
         "scenario_counts": kinds, "complete": True,
     })

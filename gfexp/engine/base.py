@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from gfexp.progress import progress
-from gfexp.store import RunLock, Store, read_json
+from gfexp.io import read_json
+from gfexp.store import RunLock, Store
 
 POLL_S = 0.05  # how often running runs are polled; small next to any real run
 RETRY_LOCKED_S = 0.5  # how often a run held by another sweep process is looked at again

@@ -13,7 +13,8 @@ import argparse
 from pathlib import Path
 
 from gfexp.report.table import FORMATS, render_sweep
-from gfexp.store import Store, write_atomic
+from gfexp.io import write_atomic
+from gfexp.store import Store
 from gfexp.sweep import load_sweep
 
 

@@ -132,7 +132,7 @@ class TestConformance:
 
     def test_unknown_param_names_the_key(self, name):
         fusion, ib, lb = build(name)
-        with pytest.raises(UserError, match=rf"model\.fusion\.params\.no_such_knob"):
+        with pytest.raises(UserError, match=r"model\.fusion\.params\.no_such_knob"):
             build_fusion(name, {"no_such_knob": 1}, image=ib.spec(), lidar=lb.spec(), preset=TINY)
 
 

@@ -189,7 +189,7 @@ def test_gaussian_map_chunking_and_checkpointing_do_not_change_values_or_grads()
 def test_conv_map_head_samples_the_exact_target_grid():
     head = ConvMapHead(SPEC, TINY, MapLossParams())
     # a dense grid whose value is the x (channel 0) and y (channel 1) of each cell centre
-    h = w = 16
+    h = 16
     xs = -32 + (torch.arange(h) + 0.5) * 4
     grid_xy = torch.stack(torch.meshgrid(xs, xs, indexing="ij"), 0)[None]  # [1, 2, 16, 16] rows x, cols y
     sampled = torch.nn.functional.grid_sample(grid_xy, head.grid, align_corners=False)[0]

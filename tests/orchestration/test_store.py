@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 
-from gfexp.store import RunLock, Store, write_json
+from gfexp.io import write_json
+from gfexp.store import RunLock, Store
 
 
 def test_lock_is_exclusive_until_released(tmp_path):

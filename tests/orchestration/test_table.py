@@ -7,7 +7,8 @@ import pytest
 from gfexp.cli import main as cli
 from gfexp.errors import UserError
 from gfexp.report.table import build_table, render
-from gfexp.store import Store, write_json
+from gfexp.io import write_json
+from gfexp.store import Store
 from gfexp.sweep import load_sweep
 
 SPEC = {

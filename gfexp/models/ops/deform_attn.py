@@ -42,7 +42,7 @@ def ms_deform_attn(value: torch.Tensor, spatial_shapes: torch.Tensor, level_star
         [B, Q, M * C]: sum over levels and points of weight x bilinear sample.
     """
     b, _, m, c = value.shape
-    q, n_lvl, p = sampling_locations.shape[1], sampling_locations.shape[3], sampling_locations.shape[4]
+    q, p = sampling_locations.shape[1], sampling_locations.shape[4]
     grids = 2.0 * sampling_locations - 1.0  # grid_sample wants [-1, 1]
     out = value.new_zeros(b * m, c, q)
     for lvl, (h, w) in enumerate(spatial_shapes.tolist()):
