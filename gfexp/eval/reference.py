@@ -49,6 +49,19 @@ class PathFrame:
         The cap sqrt(a_lat / |kappa|) takes the tightest curvature within `curve_lookahead_m`
         (curvature smoothed over `curve_smoothing_m`, so lane-change joins do not read as kinks).
         """
+        key = (id(self.path), id(self.speed), cfg.curve_lat_accel, cfg.curve_smoothing_m,
+               cfg.curve_lookahead_m, cfg.fallback_speed)
+        hit = _SPEED_CACHE.get(key)
+        if hit is not None and hit[0] is self.path and hit[1] is self.speed:
+            return hit[2]
+        out = self._desired_speed(cfg)
+        out.setflags(write=False)
+        if len(_SPEED_CACHE) >= _SPEED_CACHE_SIZE:
+            _SPEED_CACHE.pop(next(iter(_SPEED_CACHE)))
+        _SPEED_CACHE[key] = (self.path, self.speed, out)
+        return out
+
+    def _desired_speed(self, cfg: ReferenceConfig) -> np.ndarray:
         p = self.path
         limit = np.where(np.isfinite(self.speed) & (self.speed > 0), self.speed, cfg.fallback_speed)
         if cfg.curve_lat_accel is None or len(p.seg_len) < 2:
@@ -64,6 +77,10 @@ class PathFrame:
         padded = np.r_[cap, np.full(ahead, cap[-1])]
         cap_ahead = np.lib.stride_tricks.sliding_window_view(padded, ahead + 1)[: len(cap)].min(-1)
         return np.minimum(limit, cap_ahead)
+
+
+_SPEED_CACHE: dict[tuple, tuple] = {}  # path and speed objects (held) + curve settings -> [K] speeds
+_SPEED_CACHE_SIZE = 256
 
 
 def _obstacles(geo: SceneGeometry, frame: PathFrame, offsets: np.ndarray, cfg: ReferenceConfig,
