@@ -17,6 +17,7 @@ from gfexp.world.expert import Expert, states_on_path
 from gfexp.world.records import (
     CURRENT_INDEX,
     NUM_STEPS,
+    PACIFICA,
     STEPS_PER_POSE,
     AgentType,
     Ego,
@@ -24,7 +25,16 @@ from gfexp.world.records import (
     SceneRecord,
     wrap_angle,
 )
-from gfexp.world.traffic import DS, Discs, Path, Pedestrians, Vehicles, box_discs
+from gfexp.world.traffic import (
+    DS,
+    Corridors,
+    Discs,
+    Path,
+    Pedestrians,
+    Vehicles,
+    box_discs,
+    corridor_accel,
+)
 
 TRAFFIC_DECIDE_EVERY = 2  # traffic re-plans at 5 Hz and moves at 10 Hz (NAVSIM's occupancy also runs at 5 Hz)
 COMMAND_TURN_RAD = 0.5  # route heading change ahead beyond which the command is left / right
@@ -108,15 +118,88 @@ def traffic_step(setup: Setup, step: int, ego_discs: Discs, ego_box: np.ndarray,
 
 
 def advance(setup: Setup, step: int, static: Discs) -> None:
-    """One 10 Hz step of the open-loop world: the expert decides, then the traffic reacts to it."""
-    ex = setup.expert
+    """One 10 Hz step of the open-loop world: the expert decides, then the traffic reacts to it.
+
+    Both decide on the state at the start of the step, so when the traffic re-plans, the expert's
+    and the vehicles' corridor checks run as one `corridor_accel` call (`_joint_corridors`).
+    """
+    ex, veh = setup.expert, setup.vehicles
     lights = setup.lights[:, min(step, setup.lights.shape[1] - 1)]
-    vd, pd = setup.vehicles.discs(ex.params.horizons), setup.pedestrians.discs(ex.params.horizons)
+    vd, pd = veh.discs(ex.params.horizons), setup.pedestrians.discs(ex.params.horizons)
     st = ex.state()
     ego_vel = np.array([[ex.v * np.cos(st[Ego.HEADING]), ex.v * np.sin(st[Ego.HEADING])]])
     ego_discs, ego_box = ex.discs((0.5, 1.0)), ex.box()
-    ex.step(Discs.concat([vd, pd, static]), lights, setup.vehicles)
-    traffic_step(setup, step, ego_discs, ego_box, ego_vel, vd.head(), pd.head(), static)
+    joint = _joint_corridors(setup) if veh.deciding and len(veh) else None
+    if joint is None:
+        ex.step(Discs.concat([vd, pd, static]), lights, veh)
+        traffic_step(setup, step, ego_discs, ego_box, ego_vel, vd.head(), pd.head(), static)
+        return
+    acc = _joint_accel(setup, joint, vd, ego_discs, pd, static)
+    nv = len(veh)
+    ex.step(None, lights, veh, corridor=float(acc[nv]))
+    # traffic_step with the vehicles' corridor accelerations already known
+    boxes = np.concatenate([veh.boxes(), ego_box])
+    vel = np.concatenate([veh.velocity(), ego_vel])
+    veh.step(None, 0, lights, corridor=acc[:nv])
+    live = np.isfinite(boxes[:, 0])
+    setup.pedestrians.step(step, boxes[live], vel[live])
+
+
+def _joint_corridors(setup: Setup):
+    """(vehicles' corridors, expert's corridors, both in one `Corridors`, per-row s0 and margin), or None
+    when the expert's and the traffic's IDM differ in more than s0 and margin (then no batching)."""
+    veh, ex = setup.vehicles, setup.expert
+    cache = getattr(setup, "_joint", None)
+    if cache is not None and cache[0] is veh.corridors and cache[1] is ex.corridors:
+        return cache if cache[2] is not None else None
+    pv, pe = veh.params, ex.params.idm
+    same = all(getattr(pv, k) == getattr(pe, k) for k in ("a_max", "b", "headway", "lookahead"))
+    if not same:
+        setup._joint = (veh.corridors, ex.corridors, None, None, None)
+        return None
+    cv, ce = veh.corridors, ex.corridors
+    kmax = max(cv.xy.shape[1], ce.xy.shape[1])
+
+    def pad(a, b):  # rows of a then b, each padded with its last sample (never read: indices stop at `last`)
+        out = []
+        for x in (a, b):
+            extra = kmax - x.shape[1]
+            out.append(np.concatenate([x, np.repeat(x[:, -1:], extra, axis=1)], axis=1) if extra else x)
+        return np.concatenate(out)
+
+    both = Corridors(pad(cv.xy, ce.xy), pad(cv.heading, ce.heading), pad(cv.cap, ce.cap),
+                     np.concatenate([cv.last, ce.last]), pad(cv.envelope, ce.envelope))
+    nv = len(veh)
+    s0 = np.concatenate([np.full(nv, pv.s0), [pe.s0]])
+    margin = np.concatenate([np.full(nv, pv.margin), [pe.margin]])
+    setup._joint = (cv, ce, both, s0, margin)
+    return setup._joint
+
+
+def _joint_accel(setup: Setup, joint, vd: Discs, ego_discs: Discs, pd: Discs, static: Discs) -> np.ndarray:
+    """[N + 1] corridor accelerations of the vehicles (against the current discs of everyone and the
+    ego's predictions) and of the expert (against everyone's current and predicted discs but its own)."""
+    veh, ex = setup.vehicles, setup.expert
+    _, _, both, s0, margin = joint
+    nv = len(veh)
+    discs = Discs.concat([vd, ego_discs, pd, static])
+    # the vehicles see only the current discs of vehicles and pedestrians (their predictions are the expert's)
+    n_ego = len(ego_discs.xy)
+    predicted = np.zeros(len(discs.xy), bool)
+    predicted[vd.n_now:len(vd.xy)] = True
+    o = len(vd.xy) + n_ego
+    predicted[o + pd.n_now:o + len(pd.xy)] = True
+    rows = np.arange(nv + 1)
+    is_veh = rows < nv
+    centre = ex.s + PACIFICA.rear_axle_to_center
+    s = np.concatenate([veh.s, [centre]])
+    v = np.concatenate([veh.v, [ex.v]])
+    v0 = np.concatenate([veh.v0, [ex.v0]])
+    length = np.concatenate([veh.length, [PACIFICA.length]])
+    width = np.concatenate([veh.width, [PACIFICA.width]])
+    self_owner = rows.copy()  # owner nv is the ego: the expert ignores its own discs
+    return corridor_accel(both, rows, s, v, v0, length, width, self_owner, discs, veh.params,
+                          s0=s0, margin=margin, ignore=(is_veh, predicted))
 
 
 def simulate(setup: Setup, n_steps: int) -> Trace:

@@ -145,14 +145,22 @@ class Expert:
 
     # ---- decisions ---------------------------------------------------------------------------
 
-    def step(self, discs: Discs, lights: np.ndarray, vehicles: Vehicles) -> None:
-        """Advance DT given every other agent's discs, this step's light states and the traffic."""
+    def step(self, discs: Discs | None, lights: np.ndarray, vehicles: Vehicles,
+             corridor: float | None = None) -> None:
+        """Advance DT given every other agent's discs, this step's light states and the traffic.
+
+        `corridor`: the corridor leaders' IDM acceleration, when the caller computed it (batched
+        with the traffic's, episode.advance); `discs` is then unused.
+        """
         p = self.params
         front = self.s + FRONT_M
-        centre = self.s + PACIFICA.rear_axle_to_center
-        acc = float(corridor_accel(self.corridors, np.zeros(1, np.int64), np.array([centre]),
-                                   np.array([self.v]), np.array([self.v0]), np.array([PACIFICA.length]),
-                                   np.array([PACIFICA.width]), np.array([-1]), discs, p.idm)[0])
+        if corridor is not None:
+            acc = float(corridor)
+        else:
+            centre = self.s + PACIFICA.rear_axle_to_center
+            acc = float(corridor_accel(self.corridors, np.zeros(1, np.int64), np.array([centre]),
+                                       np.array([self.v]), np.array([self.v0]), np.array([PACIFICA.length]),
+                                       np.array([PACIFICA.width]), np.array([-1]), discs, p.idm)[0])
         for s_stop, light in self.stops:
             dist = s_stop - front - p.stop_margin
             if dist > -p.stop_margin and self._must_stop(light, int(lights[light]), dist):

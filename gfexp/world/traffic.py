@@ -14,7 +14,7 @@ the path's curvature allows ahead.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -292,14 +292,19 @@ class Corridors:
 
 def corridor_accel(c: Corridors, rows: np.ndarray, s: np.ndarray, v: np.ndarray, v0: np.ndarray,
                    length: np.ndarray, width: np.ndarray, self_owner: np.ndarray, discs: Discs,
-                   p: IDMParams) -> np.ndarray:
+                   p: IDMParams, s0: np.ndarray | None = None, margin: np.ndarray | None = None,
+                   ignore: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """IDM acceleration [n] of vehicles `rows` of `c` against every disc in their corridor.
 
     Args:
         rows: [n] which corridors; s, v, v0, length, width: [n] centre arc length, speed, desired
             speed, box size; self_owner: [n] the vehicle's own owner index in `discs` (-1 if none).
+        s0, margin: optional [n] per-row overrides of p.s0 and p.margin (several drivers in one call).
+        ignore: optional (row mask [n], disc mask [D]): those rows do not see those discs.
     """
     n, K = len(rows), p.lookahead
+    if s0 is not None:
+        p = replace(p, s0=s0)
     base = np.floor(s / DS).astype(np.int64)
     last = c.last[rows]
     # desired speed: every cap ahead of the front bumper (curves) reachable braking at b
@@ -308,40 +313,58 @@ def corridor_accel(c: Corridors, rows: np.ndarray, s: np.ndarray, v: np.ndarray,
     acc = np.maximum(idm(v, v_des, np.inf, 0.0, p), -p.b)  # free road never brakes harder than b
     if len(discs.xy) == 0:
         return acc
-    idx = np.minimum(base[:, None] + np.arange(K)[None], last[:, None])  # [n, K]
-    ahead = (idx - base[:, None]) * DS - (s - base * DS)[:, None]  # metres ahead of the centre
     pose = c.poses(s, rows)
-    u = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], axis=1)
+    px, py = pose[:, 0:1], pose[:, 1:2]
     # agents beyond what IDM needs to see (its desired gap s* at this speed, and some) are ignored
     reach_m = (np.minimum(K * DS, p.s0 + 2.0 * p.headway * v + v * v / np.sqrt(p.a_max * p.b) + 15.0)
                + length / 2 + 3.0)[:, None]
-    d_now = discs.xy[None] - pose[:, None, :2]  # [n, D, 2]
-    near = (d_now ** 2).sum(-1) < reach_m ** 2
+    dx, dy = discs.xy[None, :, 0] - px, discs.xy[None, :, 1] - py  # [n, D]
+    near = dx * dx + dy * dy < reach_m * reach_m
     # only agents whose centre is ahead of mine lead (one beside and behind is a follower)
-    rel = ((discs.centre[None] - pose[:, None, :2]) * u[:, None]).sum(-1)  # [n, A]
-    near &= rel[np.arange(n)[:, None], discs.owner[None]] > 0.0
+    cx, cy = discs.centre[None, :, 0] - px, discs.centre[None, :, 1] - py  # [n, A]
+    rel = cx * np.cos(pose[:, 2:3]) + cy * np.sin(pose[:, 2:3])
+    near &= np.take(rel, discs.owner, axis=1) > 0.0
     near &= discs.owner[None] != self_owner[:, None]
+    if ignore is not None:
+        near[ignore[0][:, None] & ignore[1][None]] = False
     ii, dd = np.nonzero(near)
     if len(ii) == 0:
         return acc
-    corr = c.xy[rows[ii][:, None], idx[ii]]  # [P, K, 2]
-    lim = width[ii] / 2 + p.margin + discs.r[dd]
-    inside = ((corr - discs.xy[dd][:, None]) ** 2).sum(-1) < lim[:, None] ** 2
+    bi = base[ii]
+    ks = _ARANGE.get(K)
+    if ks is None:
+        ks = _ARANGE[K] = np.arange(K)
+    idx = np.minimum(bi[:, None] + ks, last[ii][:, None])  # [P, K]
+    fx, fy, _, _, row0 = c._flat  # built by c.poses above
+    flat = idx + row0[rows[ii]][:, None]
+    lim = width[ii] / 2 + (p.margin if margin is None else margin[ii]) + discs.r[dd]
+    qx, qy = discs.xy[dd, 0], discs.xy[dd, 1]
+    ex, ey = fx[flat] - qx[:, None], fy[flat] - qy[:, None]  # corridor samples relative to the disc
+    inside = ex * ex + ey * ey < (lim * lim)[:, None]
     hit = inside.any(axis=1)
-    ii, dd, inside, corr = ii[hit], dd[hit], inside[hit], corr[hit]
+    if not hit.all():
+        ii, dd, inside, idx, bi, flat, qx, qy = (x[hit] for x in (ii, dd, inside, idx, bi, flat, qx, qy))
     if len(ii) == 0:
         return acc
     k = inside.argmax(axis=1)
-    hd = c.heading[rows[ii], idx[ii, k]]
+    m = np.arange(len(ii))
+    ik = idx[m, k]
+    hd = c.heading[rows[ii], ik]
     # along-path position of the disc centre (the first sample inside is up to `lim` before it)
-    rel_xy = discs.xy[dd] - corr[np.arange(len(ii)), k]
-    along = ahead[ii, k] + rel_xy[:, 0] * np.cos(hd) + rel_xy[:, 1] * np.sin(hd)
+    fk = flat[m, k]
+    ch, sh = np.cos(hd), np.sin(hd)
+    ahead = (ik - bi) * DS - (s[ii] - bi * DS)  # metres ahead of the centre
+    along = ahead + (qx - fx[fk]) * ch + (qy - fy[fk]) * sh
     gap = along - length[ii] / 2 - discs.r[dd]
-    v_lead = np.maximum(discs.vel[dd, 0] * np.cos(hd) + discs.vel[dd, 1] * np.sin(hd), 0.0)
+    v_lead = np.maximum(discs.vel[dd, 0] * ch + discs.vel[dd, 1] * sh, 0.0)
     # free-road term (already clamped in acc) plus the worst leader's interaction term
     worst = np.zeros(n)
-    np.minimum.at(worst, ii, idm_interaction(v[ii], gap, v[ii] - v_lead, p))
+    q = p if s0 is None else replace(p, s0=s0[ii])
+    np.minimum.at(worst, ii, idm_interaction(v[ii], gap, v[ii] - v_lead, q))
     return acc + worst
+
+
+_ARANGE = {80: np.arange(80)}
 
 
 def stop_accel(v, v0, dist, p: IDMParams):
@@ -413,21 +436,26 @@ class Vehicles:
     def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
         return box_discs(self.boxes(), self.velocity(), self.corridors.futures(self.s, self.v, horizons))
 
-    def step(self, discs: Discs | None, own_offset: int, lights: np.ndarray) -> None:
+    def step(self, discs: Discs | None, own_offset: int, lights: np.ndarray,
+             corridor: np.ndarray | None = None) -> None:
         """Advance DT. `discs` holds every agent; this fleet's owners start at `own_offset`.
 
         Pass discs=None when `deciding` is False: the last acceleration command is kept.
+        `corridor`: the [N] `corridor_accel` result, when the caller computed it (discs unused then).
         """
         n = len(self)
         if n == 0:
             return
         rows = np.arange(n)
         self._tick += 1
-        if discs is None:  # between decisions: keep the last command (5 Hz decisions, 10 Hz motion)
+        if discs is None and corridor is None:  # between decisions: keep the last command (5 Hz decisions, 10 Hz motion)
             self._integrate(self._cmd)
             return
-        acc = corridor_accel(self.corridors, rows, self.s, self.v, self.v0, self.length, self.width,
-                             rows + own_offset, discs, self.params)
+        if corridor is not None:
+            acc = np.array(corridor, np.float64)
+        else:
+            acc = corridor_accel(self.corridors, rows, self.s, self.v, self.v0, self.length, self.width,
+                                 rows + own_offset, discs, self.params)
         if len(self._stop_owner):
             o = self._stop_owner
             dist = self._stop_s - (self.s[o] + self.length[o] / 2)
