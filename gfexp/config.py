@@ -28,7 +28,7 @@ from gfexp.data.config import DataConfig
 from gfexp.errors import UserError
 from gfexp.eval.config import EvalConfig
 from gfexp.models.config import PlannerConfig
-from gfexp.registry import BACKBONE, DATASET, FUSION, HEAD, JOB, POSTPROC, Registry, import_plugins
+from gfexp.registry import BACKBONE, DATASET, FUSION, HEAD, JOB, METRIC, POSTPROC, Registry, import_plugins
 # The train block is the training loop's own config; importing it brings torch in (~2 s).
 from gfexp.train_config import TrainConfig
 
@@ -143,6 +143,8 @@ def check_registry_names(cfg: ExperimentConfig, *, file: str | None = None) -> N
     DATASET.get(cfg.data.source, key="data.source", file=file)
     if cfg.eval.postproc is not None:
         POSTPROC.get(cfg.eval.postproc, key="eval.postproc", file=file)
+    for i, name in enumerate(cfg.eval.metrics):
+        METRIC.get(name, key=f"eval.metrics[{i}]", file=file)
     for key, registry in COMPONENT_KEYS.items():
         block: Component = _get_dotted(cfg, key)
         entry = registry.get(block.name, key=f"{key}.name", file=file)

@@ -44,7 +44,7 @@ from gfexp.store import ID_LENGTH
 # Bump when the meaning of a resolved config changes without its keys changing (new code paths).
 CODE_VERSION = f"gfexp-{gfexp.__version__}/runs-1"
 # Keys that cannot change a run's results; they are left out of its id. Keep this the one list.
-NON_SEMANTIC_KEYS = ("name", "data.num_workers", "data.root", "train.num_workers")
+NON_SEMANTIC_KEYS = ("name", "data.num_workers", "data.root", "train.num_workers", "eval.batch_size")
 
 
 class MetricSpec(Strict):

@@ -10,4 +10,7 @@
     latency.py    measure_latency / planner_latency (warm-up, median, p90, CUDA sync)
     commands.py   `gfexp eval` and evaluate(), which the orchestration runner calls
     config.py     EvalConfig (the `eval:` block), ScorerConfig, ReferenceConfig
+    metrics.py    METRIC entries over the scored rows: per_scenario, failures
 """
+
+from gfexp.eval import metrics  # noqa: F401  (registers the METRIC entries)

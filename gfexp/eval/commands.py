@@ -14,14 +14,15 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from gfexp.errors import UserError
+from gfexp.eval.metrics import extra_metrics
 from gfexp.eval.pdm import ROW_FIELDS, SUBMETRICS, ScoreRow, aggregate, score_split
+from gfexp.io import write_atomic, write_json
 from gfexp.progress import progress
 
 METRICS_JSON = "metrics.json"
@@ -60,7 +61,7 @@ def evaluate(exp_cfg, checkpoint_path, out_dir, *, split: str = "test", postproc
                                             else human_filter})
     records = [dataset.record(t) for t in dataset.tokens]
     rows = score_split(records, plans, config=scorer, reference=ecfg.reference)
-    metrics = flat_metrics(aggregate(rows), cm)
+    metrics = {**flat_metrics(aggregate(rows), cm), **extra_metrics(ecfg.metrics, rows)}
     write_results(Path(out_dir), metrics, rows)
     return metrics
 
@@ -123,10 +124,8 @@ def write_results(out_dir: Path, metrics: dict, rows: list[ScoreRow]) -> None:
     writer.writeheader()
     for r in rows:
         writer.writerow(r.as_dict())
-    for name, text in ((SCENES_CSV, buf.getvalue()), (METRICS_JSON, json.dumps(metrics, indent=1) + "\n")):
-        tmp = out_dir / f".{name}.tmp"
-        tmp.write_text(text)
-        tmp.replace(out_dir / name)
+    write_atomic(out_dir / SCENES_CSV, buf.getvalue())
+    write_json(out_dir / METRICS_JSON, metrics)
 
 
 def summary(metrics: dict) -> str:

@@ -93,5 +93,6 @@ class EvalConfig(Strict):
     postproc: str | None = None  # POSTPROC registry name applied to trajectories before scoring
     miou: bool = True
     batch_size: int = Field(8, ge=1)  # planner batch during evaluation (does not change results)
+    metrics: list[str] = ["per_scenario", "failures"]  # METRIC registry entries computed after scoring
     scorer: ScorerConfig = ScorerConfig()
     reference: ReferenceConfig = ReferenceConfig()
