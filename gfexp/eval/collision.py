@@ -44,6 +44,15 @@ def pairwise_hits(ego: np.ndarray, agents: np.ndarray, valid: np.ndarray) -> np.
     hits = np.zeros((P, T, A), bool)
     if A == 0:
         return hits
+    # agents whose swept bounding box (over every valid step, grown by the bounding circles)
+    # misses that of every ego box cannot pass the circle test below: leave them out
+    keep = _may_meet(ego, agents, valid)
+    if not keep.any():
+        return hits
+    if not keep.all():
+        sub = np.nonzero(keep)[0]
+        hits[:, :, sub] = pairwise_hits(ego, agents[sub], valid[sub])
+        return hits
     ag = np.nan_to_num(agents.transpose(1, 0, 2))  # [T, A, 5]
     d = np.hypot(ego[:, :, None, 0] - ag[None, :, :, 0], ego[:, :, None, 1] - ag[None, :, :, 1])
     near = (d <= _radius(ego)[:, :, None] + _radius(ag)[None]) & valid.T[None]
@@ -51,6 +60,25 @@ def pairwise_hits(ego: np.ndarray, agents: np.ndarray, valid: np.ndarray) -> np.
     if len(p):
         hits[p, t, a] = boxes_overlap(ego[p, t], ag[t, a])
     return hits
+
+
+def _may_meet(ego: np.ndarray, agents: np.ndarray, valid: np.ndarray, slack: float = 1e-3) -> np.ndarray:
+    """[A] bool: a conservative test that some valid step of agent a may pass the circle test.
+
+    Where two circles meet, the bounding squares of the circles meet, so the squares' union over
+    all ego boxes and over the agent's valid steps meet too (`slack` m absorbs rounding).
+    """
+    r = _radius(ego)
+    ex0, ex1 = np.min(ego[..., 0] - r), np.max(ego[..., 0] + r)
+    ey0, ey1 = np.min(ego[..., 1] - r), np.max(ego[..., 1] + r)
+    ra = _radius(agents)
+    x, y = agents[..., 0], agents[..., 1]
+    inf = np.inf
+    ax0 = np.min(np.where(valid, x - ra, inf), axis=1)
+    ax1 = np.max(np.where(valid, x + ra, -inf), axis=1)
+    ay0 = np.min(np.where(valid, y - ra, inf), axis=1)
+    ay1 = np.max(np.where(valid, y + ra, -inf), axis=1)
+    return (ax0 <= ex1 + slack) & (ax1 >= ex0 - slack) & (ay0 <= ey1 + slack) & (ay1 >= ey0 - slack)
 
 
 def bearing(states: np.ndarray, xy: np.ndarray) -> np.ndarray:
