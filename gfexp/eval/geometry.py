@@ -399,15 +399,21 @@ def _in_lanes(geo: SceneGeometry, xy: np.ndarray) -> np.ndarray:
     One vectorised `intersects_xy` call over every (point, lane) pair whose bounding box holds
     the point (the polygons are prepared).
     """
+    out = np.zeros((len(xy), geo.num_lanes), bool)
+    if not len(xy) or not geo.num_lanes:
+        return out
     b = geo.lane_bounds
+    (x0, y0), (x1, y1) = xy.min(0), xy.max(0)
+    lanes = np.nonzero((b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1) & (b[:, 3] >= y0))[0]  # any point's box
+    b = b[lanes]
     x, y = xy[:, 0:1], xy[:, 1:2]
-    near = (x >= b[:, 0]) & (x <= b[:, 2]) & (y >= b[:, 1]) & (y <= b[:, 3])  # [M, L]
+    near = (x >= b[:, 0]) & (x <= b[:, 2]) & (y >= b[:, 1]) & (y <= b[:, 3])  # [M, L']
     m, i = np.nonzero(near)
     if len(m):
-        polys = np.empty(geo.num_lanes, dtype=object)
-        polys[:] = geo.lane_polys
-        near[m, i] = shapely.intersects_xy(polys[i], xy[m, 0], xy[m, 1])
-    return near
+        polys = np.empty(len(lanes), dtype=object)
+        polys[:] = [geo.lane_polys[k] for k in lanes]
+        out[m, lanes[i]] = shapely.intersects_xy(polys[i], xy[m, 0], xy[m, 1])
+    return out
 
 
 def _lane_deviation(geo: SceneGeometry, centres: np.ndarray, centre_lanes: np.ndarray, n: int) -> np.ndarray:
