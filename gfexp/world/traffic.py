@@ -208,9 +208,11 @@ def box_discs(boxes: np.ndarray, vel: np.ndarray, future: list[np.ndarray] = ())
     d *= off[:, None]
     xy = poses[:, None, :, :2] + _REAR_CENTRE_FRONT * d  # [H, 3, A, 2]: rear, centre, front
     n = 3 * h
-    return Discs(xy.reshape(-1, 2), np.broadcast_to(w / 2, (n, a)).reshape(-1),
-                 np.broadcast_to(vel, (n, a, 2)).reshape(-1, 2), np.broadcast_to(np.arange(a), (n, a)).reshape(-1),
-                 boxes[:, :2].copy(), 3 * a)
+    r, v, o = np.empty((n, a)), np.empty((n, a, 2)), np.empty((n, a), np.int64)
+    r[:] = w / 2
+    v[:] = vel
+    o[:] = _arange(a)
+    return Discs(xy.reshape(-1, 2), r.reshape(-1), v.reshape(-1, 2), o.reshape(-1), boxes[:, :2].copy(), 3 * a)
 
 
 _REAR_CENTRE_FRONT = np.array([-1.0, 0.0, 1.0])[None, :, None, None]
@@ -331,10 +333,7 @@ def corridor_accel(c: Corridors, rows: np.ndarray, s: np.ndarray, v: np.ndarray,
     if len(ii) == 0:
         return acc
     bi = base[ii]
-    ks = _ARANGE.get(K)
-    if ks is None:
-        ks = _ARANGE[K] = np.arange(K)
-    idx = np.minimum(bi[:, None] + ks, last[ii][:, None])  # [P, K]
+    idx = np.minimum(bi[:, None] + _arange(K), last[ii][:, None])  # [P, K]
     fx, fy, _, _, row0 = c._flat  # built by c.poses above
     flat = idx + row0[rows[ii]][:, None]
     lim = width[ii] / 2 + (p.margin if margin is None else margin[ii]) + discs.r[dd]
@@ -365,6 +364,14 @@ def corridor_accel(c: Corridors, rows: np.ndarray, s: np.ndarray, v: np.ndarray,
 
 
 _ARANGE = {80: np.arange(80)}
+
+
+def _arange(n: int) -> np.ndarray:
+    """np.arange(n), cached (read-only use)."""
+    a = _ARANGE.get(n)
+    if a is None:
+        a = _ARANGE[n] = np.arange(n)
+    return a
 
 
 def stop_accel(v, v0, dist, p: IDMParams):
@@ -416,14 +423,18 @@ class Vehicles:
             return self._snapshot()[0].copy()
         return self.corridors.poses(self.s + self.v * ahead_s) if len(self) else np.zeros((0, 3))
 
-    def _snapshot(self):
-        """(poses, boxes, velocity) of the current step, computed once per step."""
+    def _snapshot(self, p: np.ndarray | None = None):
+        """(poses, boxes, velocity) of the current step, computed once per step (`p`: the poses at
+        self.s when the caller looked them up already)."""
         if self._snap is None or self._snap[0] is not self.s:
-            p = self.corridors.poses(self.s) if len(self) else np.zeros((0, 3))
+            if p is None:
+                p = self.corridors.poses(self.s) if len(self) else np.zeros((0, 3))
             p[~self.active] = np.nan
-            boxes = np.concatenate([p, self.length[:, None], self.width[:, None]], axis=1)
-            vel = self.v[:, None] * np.stack([np.cos(p[:, 2]), np.sin(p[:, 2])], axis=1)
-            self._snap = (self.s, p, boxes, vel)
+            boxes = np.empty((len(p), 5))
+            boxes[:, :3] = p
+            boxes[:, 3] = self.length
+            boxes[:, 4] = self.width
+            self._snap = (self.s, p, boxes, _velocity(self.v, p))
         return self._snap[1:]
 
     def boxes(self) -> np.ndarray:
@@ -434,7 +445,8 @@ class Vehicles:
         return self._snapshot()[2]
 
     def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
-        return box_discs(self.boxes(), self.velocity(), self.corridors.futures(self.s, self.v, horizons))
+        fut = _now_and_futures(self, np.arange(len(self)), horizons)
+        return box_discs(self.boxes(), self.velocity(), fut)
 
     def step(self, discs: Discs | None, own_offset: int, lights: np.ndarray,
              corridor: np.ndarray | None = None) -> None:
@@ -475,6 +487,36 @@ class Vehicles:
         v_new = np.maximum(self.v + acc * DT, 0.0)
         self.s = self.s + 0.5 * (self.v + v_new) * DT
         self.a, self.v = (v_new - self.v) / DT, v_new
+
+
+def _velocity(v: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """[N, 2] world velocity of speeds v along headings p[:, 2]."""
+    out = np.empty((len(p), 2))
+    out[:, 0] = np.cos(p[:, 2])
+    out[:, 1] = np.sin(p[:, 2])
+    out *= v[:, None]
+    return out
+
+
+def _now_and_futures(agents, rows: np.ndarray, horizons: tuple[float, ...]) -> list[np.ndarray]:
+    """Poses [len(rows), 3] of `rows` per horizon at constant speed along the paths (as
+    `Corridors.futures`); the current poses of all agents are looked up in the same call when
+    `agents`' snapshot of this step is not taken yet."""
+    c, s, v, n = agents.corridors, agents.s, agents.v, len(agents)
+    fresh = agents._snap is None or agents._snap[0] is not s
+    if n == 0 or (not fresh and (not horizons or len(rows) == 0)):
+        return [np.zeros((len(rows), 3)) for _ in horizons]
+    sr, vr = s[rows], v[rows]
+    parts, which = [s] if fresh else [], [_arange(n)] if fresh else []
+    for t in horizons:
+        parts.append(sr + vr * t)
+        which.append(rows)
+    p = c.poses(np.concatenate(parts), np.concatenate(which))
+    m = n if fresh else 0
+    if fresh:
+        agents._snapshot(p[:n])
+    k = len(rows)
+    return [p[m + i * k: m + (i + 1) * k] for i in range(len(horizons))]
 
 
 def must_stop_many(state: np.ndarray, v: np.ndarray, dist: np.ndarray, p: IDMParams) -> np.ndarray:
@@ -525,14 +567,15 @@ class Pedestrians:
             return self._snapshot()[0].copy()
         return self.corridors.poses(self.s + self.v * ahead_s) if len(self) else np.zeros((0, 3))
 
-    def _snapshot(self):
+    def _snapshot(self, p: np.ndarray | None = None):
         if self._snap is None or self._snap[0] is not self.s:
-            p = self.corridors.poses(self.s) if len(self) else np.zeros((0, 3))
+            if p is None:
+                p = self.corridors.poses(self.s) if len(self) else np.zeros((0, 3))
             p[~self.active] = np.nan
-            size = np.broadcast_to(np.array(PEDESTRIAN_SIZE), (len(p), 2))
-            boxes = np.concatenate([p, size], axis=1)
-            vel = self.v[:, None] * np.stack([np.cos(p[:, 2]), np.sin(p[:, 2])], axis=1)
-            self._snap = (self.s, p, boxes, vel)
+            boxes = np.empty((len(p), 5))
+            boxes[:, :3] = p
+            boxes[:, 3:] = PEDESTRIAN_SIZE
+            self._snap = (self.s, p, boxes, _velocity(self.v, p))
         return self._snap[1:]
 
     def boxes(self) -> np.ndarray:
@@ -544,8 +587,8 @@ class Pedestrians:
     def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
         """Discs of the pedestrians that may enter a road (walkway strollers never reach a corridor)."""
         keep = np.isfinite(self.kerb)
-        fut = self.corridors.futures(self.s, self.v, horizons)
-        d = box_discs(self.boxes()[keep], self.velocity()[keep], [f[keep] for f in fut])
+        fut = _now_and_futures(self, np.nonzero(keep)[0], horizons)
+        d = box_discs(self.boxes()[keep], self.velocity()[keep], fut)
         d.owner = np.nonzero(keep)[0][d.owner] if len(d.owner) else d.owner
         d.centre = self.boxes()[:, :2].copy()
         return d
