@@ -58,16 +58,27 @@ class Polyline:
         """Arc length, signed lateral offset (left +) and distance to the polyline of xy [M, 2]."""
         xy = np.asarray(xy, float).reshape(-1, 2)
         _, j = self.tree.query(xy)
-        cand = np.stack([np.maximum(j - 1, 0), np.minimum(j, len(self.seg_len) - 1)], -1)  # [M, 2]
-        d = xy[:, None] - self.xy[cand]
-        t = self.tangent[cand]
-        along = np.clip(np.einsum("mkd,mkd->mk", d, t), 0.0, self.seg_len[cand])
-        gap = d - along[..., None] * t
-        dist = np.hypot(gap[..., 0], gap[..., 1])
-        k = dist.argmin(-1)
-        m = np.arange(len(xy))
-        lat = t[m, k, 0] * d[m, k, 1] - t[m, k, 1] * d[m, k, 0]
-        return self.s[cand[m, k]] + along[m, k], lat, dist[m, k]
+        last = len(self.seg_len) - 1
+        px, py = xy[:, 0], xy[:, 1]
+        # the two segments at the nearest vertex, each gathered in one take from the segment table
+        a = self._table[np.maximum(j - 1, 0)]  # [M, 6]: x, y, tx, ty, length, s
+        b = self._table[np.minimum(j, last)]
+        out = []
+        for c in (a, b):
+            dx, dy, tx, ty = px - c[:, 0], py - c[:, 1], c[:, 2], c[:, 3]
+            along = np.clip(dx * tx + dy * ty, 0.0, c[:, 4])
+            out.append((c[:, 5] + along, tx * dy - ty * dx, np.hypot(dx - along * tx, dy - along * ty)))
+        (sa, la, da), (sb, lb, db) = out
+        second = db < da  # argmin over the pair takes the first on ties
+        return np.where(second, sb, sa), np.where(second, lb, la), np.where(second, db, da)
+
+    @property
+    def _table(self) -> np.ndarray:
+        t = self.__dict__.get("_segment_table")
+        if t is None:
+            t = np.concatenate([self.xy[:-1], self.tangent, self.seg_len[:, None], self.s[:-1, None]], axis=1)
+            self.__dict__["_segment_table"] = t
+        return t
 
     def heading_at(self, s: np.ndarray) -> np.ndarray:
         i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.seg_len) - 1)
