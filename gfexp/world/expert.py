@@ -140,8 +140,9 @@ class Expert:
         st = self.state()
         vel = np.array([[self.v * np.cos(st[2]), self.v * np.sin(st[2])]])
         # box centre ~ the path pose rear_axle_to_center further on (exact on straights)
-        ahead = self.path.pose(self.s + PACIFICA.rear_axle_to_center + self.v * np.asarray(horizons, float))
-        return box_discs(self.box(), vel, [ahead[k: k + 1] for k in range(len(horizons))])
+        centre = self.s + PACIFICA.rear_axle_to_center
+        ahead = [np.array([_pose_at(self.path, centre + self.v * float(t))]) for t in horizons]
+        return box_discs(self.box(), vel, ahead)
 
     # ---- decisions ---------------------------------------------------------------------------
 
@@ -217,8 +218,9 @@ class Expert:
         jerk = p.emergency_jerk if (acc < -p.emergency_decel and self.v > 2.0) else p.jerk
         if acc > -p.emergency_decel:  # come to rest gently: v decays with time constant stop_tau
             acc = max(acc, -self.v / p.stop_tau)
-        a = float(np.clip(acc, self.a - jerk * DT, self.a + jerk * DT))
-        a = float(np.clip(a, -p.idm.b_max, p.idm.a_max))
+        # min(max(.)) is np.clip on floats (same value, NaN and signed zeros included)
+        a = float(min(max(acc, self.a - jerk * DT), self.a + jerk * DT))
+        a = float(min(max(a, -p.idm.b_max), p.idm.a_max))
         v_new = max(self.v + a * DT, 0.0)
         if v_new < 0.05 and a < 0:
             v_new = 0.0
@@ -281,6 +283,16 @@ def _time_to(d: float, v: float, a: float) -> float:
     """Time to cover d metres from speed v accelerating at a (no speed limit)."""
     d = max(d, 0.0)
     return (-v + np.sqrt(v * v + 2 * a * d)) / a
+
+
+def _pose_at(path: Path, s: float) -> tuple[float, float, float]:
+    """`Path.pose` at one arc length, in scalar arithmetic (the same operations)."""
+    u = min(max(s / DS, 0.0), len(path.xy) - 1.0)
+    i = min(int(u), len(path.xy) - 2)
+    f = u - i
+    g = 1 - f
+    return (path.xy[i, 0] * g + path.xy[i + 1, 0] * f, path.xy[i, 1] * g + path.xy[i + 1, 1] * f,
+            path.heading[i] * g + path.heading[i + 1] * f)
 
 
 def _state_at(path: Path, s: float, v: float, a: float) -> np.ndarray:
