@@ -94,7 +94,7 @@ def _front_bumper_hits(ego: np.ndarray, agents: np.ndarray) -> np.ndarray:
 
 
 def no_collision(geo: SceneGeometry, states: np.ndarray, areas: EgoAreas,
-                 cfg: ScorerConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 cfg: ScorerConfig, *, boxes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """NC per proposal.
 
     Args:
@@ -103,7 +103,7 @@ def no_collision(geo: SceneGeometry, states: np.ndarray, areas: EgoAreas,
         nc [P] in {0, 0.5, 1}; hits [P, T, A] overlaps; first [P, A] step of each track's first hit
         (T where never hit): TTC skips a track from that step on.
     """
-    ego = ego_boxes(states)
+    ego = ego_boxes(states) if boxes is None else boxes  # `boxes`: ego_boxes(states), if the caller has it
     hits = pairwise_hits(ego, geo.agent_boxes, geo.agent_valid)
     hits[:, :, geo.agent_ignored] = False
     P, T, A = hits.shape
@@ -129,7 +129,7 @@ def no_collision(geo: SceneGeometry, states: np.ndarray, areas: EgoAreas,
 
 
 def time_to_collision(geo: SceneGeometry, states: np.ndarray, areas: EgoAreas, first: np.ndarray,
-                      cfg: ScorerConfig) -> np.ndarray:
+                      cfg: ScorerConfig, *, boxes: np.ndarray | None = None) -> np.ndarray:
     """TTC [P] in {0, 1}: constant-velocity forward projection of the ego box.
 
     At each step t (up to T - 1 - max offset) the ego box is moved along its heading at its current
@@ -142,7 +142,7 @@ def time_to_collision(geo: SceneGeometry, states: np.ndarray, areas: EgoAreas, f
     if geo.agent_boxes.shape[0] == 0:
         return ttc
     n = T - max(cfg.ttc_offsets)
-    base = ego_boxes(states[:, :n])  # [P, n, 5]
+    base = ego_boxes(states[:, :n]) if boxes is None else boxes[:, :n]  # [P, n, 5]
     v = speed(states[:, :n])
     moving = v >= cfg.ttc_min_speed
     ahead_lim, behind_lim = np.deg2rad(cfg.ahead_angle_deg), np.deg2rad(cfg.behind_angle_deg)

@@ -367,14 +367,14 @@ def ego_boxes(states: np.ndarray) -> np.ndarray:
 
 
 def ego_areas(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig, *,
-              deviation_rows: int | None = None) -> EgoAreas:
+              deviation_rows: int | None = None, boxes: np.ndarray | None = None) -> EgoAreas:
     """Classify every ego box of `states` [P, T, 9] against the map.
 
     Args:
         deviation_rows: compute `lane_deviation` for the first rows only (the rest get inf): LK is
             scored for the planner and the human, never for the reference proposals.
     """
-    boxes = ego_boxes(states)
+    boxes = ego_boxes(states) if boxes is None else boxes  # `boxes`: ego_boxes(states), if the caller has it
     P, T = boxes.shape[:2]
     corners = box_corners(boxes).reshape(-1, 4, 2)  # [PT, 4, 2]
     centre = boxes[..., :2].reshape(-1, 2)
@@ -443,7 +443,7 @@ def path_progress(geo: SceneGeometry, xy: np.ndarray) -> np.ndarray:
     return geo.path.project(xy)[0].reshape(np.shape(xy)[:-1])
 
 
-def red_light_violation(geo: SceneGeometry, states: np.ndarray) -> np.ndarray:
+def red_light_violation(geo: SceneGeometry, states: np.ndarray, *, boxes: np.ndarray | None = None) -> np.ndarray:
     """[P] bool: the ego box touches a red-light zone while its light is red (TLC = 0).
 
     Only (box, zone) pairs at red steps whose bounding circles meet become shapely polygons.
@@ -454,7 +454,7 @@ def red_light_violation(geo: SceneGeometry, states: np.ndarray) -> np.ndarray:
     red = geo.record.light_states[geo.red_zone_light, CURRENT_INDEX:CURRENT_INDEX + T] == LightState.RED  # [Z, T]
     if not red.any():
         return np.zeros(P, bool)
-    boxes = ego_boxes(states)  # [P, T, 5]
+    boxes = ego_boxes(states) if boxes is None else boxes  # [P, T, 5]
     lo, hi = shapely.bounds(geo.red_zones).reshape(-1, 2, 2).transpose(1, 0, 2)  # [Z, 2] each
     zc, zr = (lo + hi) / 2, np.hypot(*((hi - lo) / 2).T)  # zone centres and radii
     d = np.hypot(boxes[..., None, 0] - zc[:, 0], boxes[..., None, 1] - zc[:, 1])  # [P, T, Z]

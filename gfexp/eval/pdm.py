@@ -115,8 +115,8 @@ def human_plan(record: SceneRecord) -> np.ndarray:
 # ---- sub-metrics on simulated rows ----------------------------------------------------------
 
 
-def _ddc(geo: SceneGeometry, states: np.ndarray, areas, cfg: ScorerConfig) -> np.ndarray:
-    centre = collision.ego_boxes(states)[..., :2]
+def _ddc(geo: SceneGeometry, states: np.ndarray, areas, cfg: ScorerConfig, *, boxes=None) -> np.ndarray:
+    centre = (collision.ego_boxes(states) if boxes is None else boxes)[..., :2]
     step = np.r_["-1", np.zeros(states.shape[:1] + (1,)), np.linalg.norm(np.diff(centre, axis=1), axis=-1)]
     mask = areas.oncoming & ~areas.in_intersection if cfg.ddc_skip_intersections else areas.oncoming
     c = np.cumsum(step * mask, axis=1)  # against-traffic distance up to each step
@@ -150,19 +150,20 @@ def row_metrics(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> di
 
     LK and HC enter only the planner's and the human's scores, so the proposal rows carry 1.
     """
-    areas = ego_areas(geo, states, cfg, deviation_rows=FIRST_PROPOSAL)
+    boxes = collision.ego_boxes(states)  # shared by every sub-metric below
+    areas = ego_areas(geo, states, cfg, deviation_rows=FIRST_PROPOSAL, boxes=boxes)
     lk, hc = np.ones(len(states)), np.ones(len(states))
     lk[:FIRST_PROPOSAL] = _lk(_rows(areas, FIRST_PROPOSAL), cfg)
     hc[:FIRST_PROPOSAL] = comfort.history_comfort(geo.record.ego_log[:CURRENT_INDEX], states[:FIRST_PROPOSAL], cfg)
-    nc, _, first = collision.no_collision(geo, states, areas, cfg)
-    centre = collision.ego_boxes(states[:, [0, -1]])[..., :2]
+    nc, _, first = collision.no_collision(geo, states, areas, cfg, boxes=boxes)
+    centre = boxes[:, [0, -1], :2]
     s = path_progress(geo, centre)
     return {
         "nc": nc,
         "dac": np.where(areas.non_drivable.any(1), 0.0, 1.0),
-        "ddc": _ddc(geo, states, areas, cfg),
-        "tlc": np.where(red_light_violation(geo, states), 0.0, 1.0),
-        "ttc": collision.time_to_collision(geo, states, areas, first, cfg),
+        "ddc": _ddc(geo, states, areas, cfg, boxes=boxes),
+        "tlc": np.where(red_light_violation(geo, states, boxes=boxes), 0.0, 1.0),
+        "ttc": collision.time_to_collision(geo, states, areas, first, cfg, boxes=boxes),
         "c": comfort.comfort(states, cfg),
         "lk": lk,
         "hc": hc,
