@@ -117,7 +117,7 @@ def traffic_step(setup: Setup, step: int, ego_discs: Discs, ego_box: np.ndarray,
     peds.step(step, boxes[live], vel[live])
 
 
-def advance(setup: Setup, step: int, static: Discs) -> None:
+def advance(setup: Setup, step: int, static: Discs, vd: Discs | None = None, pd: Discs | None = None) -> None:
     """One 10 Hz step of the open-loop world: the expert decides, then the traffic reacts to it.
 
     Both decide on the state at the start of the step, so when the traffic re-plans, the expert's
@@ -125,7 +125,8 @@ def advance(setup: Setup, step: int, static: Discs) -> None:
     """
     ex, veh = setup.expert, setup.vehicles
     lights = setup.lights[:, min(step, setup.lights.shape[1] - 1)]
-    vd, pd = veh.discs(ex.params.horizons), setup.pedestrians.discs(ex.params.horizons)
+    if vd is None or pd is None:  # (simulate looks them up with this step's snapshot)
+        vd, pd = veh.discs(ex.params.horizons), setup.pedestrians.discs(ex.params.horizons)
     st = ex.state()
     ego_vel = np.array([[ex.v * np.cos(st[Ego.HEADING]), ex.v * np.sin(st[Ego.HEADING])]])
     ego_discs, ego_box = ex.discs((0.5, 1.0)), ex.box()
@@ -212,12 +213,15 @@ def simulate(setup: Setup, n_steps: int) -> Trace:
     nv, n_moving = len(setup.vehicles), len(setup.vehicles) + len(setup.pedestrians)
     boxes[n_moving:] = setup.statics[:, None]
     vel[n_moving:] = 0.0
+    h = ex.params.horizons
     for t in range(n_steps):
+        # the discs first: they take this step's snapshot (boxes, velocity) in the same pose look-up
+        discs = (setup.vehicles.discs(h), setup.pedestrians.discs(h)) if t < n_steps - 1 else None
         boxes[:nv, t], vel[:nv, t] = setup.vehicles.boxes(), setup.vehicles.velocity()
         boxes[nv:n_moving, t], vel[nv:n_moving, t] = setup.pedestrians.boxes(), setup.pedestrians.velocity()
         ego_s[t], ego_v[t], ego_a[t] = ex.s, ex.v, ex.a
-        if t < n_steps - 1:
-            advance(setup, t, static)
+        if discs is not None:
+            advance(setup, t, static, *discs)
     ego = states_on_path(ex.path, ego_s, ego_v, ego_a)
     ego[:, Ego.HEADING] = wrap_angle(ego[:, Ego.HEADING])
     boxes[..., 2] = wrap_angle(boxes[..., 2])
