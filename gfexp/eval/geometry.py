@@ -414,16 +414,19 @@ def _in_lanes(geo: SceneGeometry, xy: np.ndarray) -> np.ndarray:
     if not len(xy) or not geo.num_lanes:
         return out
     b = geo.lane_bounds
-    (x0, y0), (x1, y1) = xy.min(0), xy.max(0)
+    xs, ys = np.ascontiguousarray(xy.T)  # contiguous coordinate rows: reductions and compares stay fast
+    x0, x1, y0, y1 = xs.min(), xs.max(), ys.min(), ys.max()
     lanes = np.nonzero((b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1) & (b[:, 3] >= y0))[0]  # any point's box
-    b = b[lanes]
-    x, y = xy[:, 0:1], xy[:, 1:2]
-    near = (x >= b[:, 0]) & (x <= b[:, 2]) & (y >= b[:, 1]) & (y <= b[:, 3])  # [M, L']
+    if not len(lanes):
+        return out
+    b = b[lanes].T.copy()  # [4, L']
+    x, y = xs[:, None], ys[:, None]
+    near = (x >= b[0]) & (x <= b[2]) & (y >= b[1]) & (y <= b[3])  # [M, L']
     m, i = np.nonzero(near)
     if len(m):
         polys = np.empty(len(lanes), dtype=object)
         polys[:] = [geo.lane_polys[k] for k in lanes]
-        out[m, lanes[i]] = shapely.intersects_xy(polys[i], xy[m, 0], xy[m, 1])
+        out[m, lanes[i]] = shapely.intersects_xy(polys[i], xs[m], ys[m])
     return out
 
 
