@@ -129,8 +129,12 @@ def no_collision(geo: SceneGeometry, states: np.ndarray, areas: EgoAreas,
 
 
 def time_to_collision(geo: SceneGeometry, states: np.ndarray, areas: EgoAreas, first: np.ndarray,
-                      cfg: ScorerConfig, *, boxes: np.ndarray | None = None) -> np.ndarray:
+                      cfg: ScorerConfig, *, boxes: np.ndarray | None = None,
+                      overlaps: np.ndarray | None = None) -> np.ndarray:
     """TTC [P] in {0, 1}: constant-velocity forward projection of the ego box.
+
+    `overlaps` [P, T, A] (optional): NC's hits of the unprojected boxes, which are exactly the
+    offset-0 projections (the box moved by 0 m), so that offset is not tested twice.
 
     At each step t (up to T - 1 - max offset) the ego box is moved along its heading at its current
     speed by k * dt for k in `ttc_offsets` and tested against the agents at step t + k. A hit fails
@@ -149,13 +153,19 @@ def time_to_collision(geo: SceneGeometry, states: np.ndarray, areas: EgoAreas, f
     risky = areas.multiple_lanes[:, :n] | areas.non_drivable[:, :n] | areas.in_intersection[:, :n]
     ks = np.asarray(cfg.ttc_offsets)
     # every offset at once: time axis [K * n], ego box at t moved by v t k dt, agents at t + k
-    shift = v[:, None, :] * ks[None, :, None] * cfg.dt  # [P, K, n]
-    proj = np.repeat(base[:, None], len(ks), axis=1)  # [P, K, n, 5]
-    proj[..., 0] += shift * np.cos(base[:, None, :, 2])
-    proj[..., 1] += shift * np.sin(base[:, None, :, 2])
-    agents = np.concatenate([geo.agent_boxes[:, k:k + n] for k in ks], axis=1)
-    valid = np.concatenate([geo.agent_valid[:, k:k + n] for k in ks], axis=1)
-    hits = pairwise_hits(proj.reshape(P, -1, 5), agents, valid).reshape(P, len(ks), n, -1)
+    known = np.asarray([k == 0 and overlaps is not None for k in ks])
+    test = ks[~known]
+    hits = np.empty((P, len(ks), n, geo.agent_boxes.shape[0]), bool)
+    if known.any():
+        hits[:, known] = overlaps[:, None, :n]
+    if len(test):
+        shift = v[:, None, :] * test[None, :, None] * cfg.dt  # [P, K', n]
+        proj = np.repeat(base[:, None], len(test), axis=1)  # [P, K', n, 5]
+        proj[..., 0] += shift * np.cos(base[:, None, :, 2])
+        proj[..., 1] += shift * np.sin(base[:, None, :, 2])
+        agents = np.concatenate([geo.agent_boxes[:, k:k + n] for k in test], axis=1)
+        valid = np.concatenate([geo.agent_valid[:, k:k + n] for k in test], axis=1)
+        hits[:, ~known] = pairwise_hits(proj.reshape(P, -1, 5), agents, valid).reshape(P, len(test), n, -1)
     hits[..., geo.agent_ignored] = False
     hits &= moving[:, None, :, None]
     hits &= (first[:, None, :] > np.arange(n)[None, :, None])[:, None]  # skip tracks already collided

@@ -82,7 +82,10 @@ class Polyline:
 
     def heading_at(self, s: np.ndarray) -> np.ndarray:
         i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.seg_len) - 1)
-        return np.arctan2(self.tangent[i, 1], self.tangent[i, 0])
+        h = self.__dict__.get("_segment_heading")
+        if h is None:  # per-segment heading, computed once (same arctan2 of the same tangents)
+            h = self.__dict__["_segment_heading"] = np.arctan2(self.tangent[:, 1], self.tangent[:, 0])
+        return h[i]
 
 
 @dataclass

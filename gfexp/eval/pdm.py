@@ -155,7 +155,7 @@ def row_metrics(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> di
     lk, hc = np.ones(len(states)), np.ones(len(states))
     lk[:FIRST_PROPOSAL] = _lk(_rows(areas, FIRST_PROPOSAL), cfg)
     hc[:FIRST_PROPOSAL] = comfort.history_comfort(geo.record.ego_log[:CURRENT_INDEX], states[:FIRST_PROPOSAL], cfg)
-    nc, _, first = collision.no_collision(geo, states, areas, cfg, boxes=boxes)
+    nc, overlaps, first = collision.no_collision(geo, states, areas, cfg, boxes=boxes)
     centre = boxes[:, [0, -1], :2]
     s = path_progress(geo, centre)
     return {
@@ -163,7 +163,8 @@ def row_metrics(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> di
         "dac": np.where(areas.non_drivable.any(1), 0.0, 1.0),
         "ddc": _ddc(geo, states, areas, cfg, boxes=boxes),
         "tlc": np.where(red_light_violation(geo, states, boxes=boxes), 0.0, 1.0),
-        "ttc": collision.time_to_collision(geo, states, areas, first, cfg, boxes=boxes),
+        "ttc": collision.time_to_collision(geo, states, areas, first, cfg, boxes=boxes,
+                                          overlaps=overlaps),
         "c": comfort.comfort(states, cfg),
         "lk": lk,
         "hc": hc,
