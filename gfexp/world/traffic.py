@@ -14,7 +14,7 @@ the path's curvature allows ahead.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -305,20 +305,20 @@ def corridor_accel(c: Corridors, rows: np.ndarray, s: np.ndarray, v: np.ndarray,
         ignore: optional (row mask [n], disc mask [D]): those rows do not see those discs.
     """
     n, K = len(rows), p.lookahead
-    if s0 is not None:
-        p = replace(p, s0=s0)
+    s0 = p.s0 if s0 is None else s0
     base = np.floor(s / DS).astype(np.int64)
     last = c.last[rows]
     # desired speed: every cap ahead of the front bumper (curves) reachable braking at b
     front = np.minimum(base + np.ceil(length / 2 / DS).astype(np.int64), last)
     v_des = np.minimum(v0, c.envelope[rows, front])
-    acc = np.maximum(idm(v, v_des, np.inf, 0.0, p), -p.b)  # free road never brakes harder than b
+    # free road never brakes harder than b: idm(v, v_des, inf, 0, p), whose gap term is 0 for finite v
+    acc = np.maximum(p.a_max * (1 - (v / np.maximum(v_des, 0.1)) ** 4), -p.b)
     if len(discs.xy) == 0:
         return acc
     pose = c.poses(s, rows)
     px, py = pose[:, 0:1], pose[:, 1:2]
     # agents beyond what IDM needs to see (its desired gap s* at this speed, and some) are ignored
-    reach_m = (np.minimum(K * DS, p.s0 + 2.0 * p.headway * v + v * v / np.sqrt(p.a_max * p.b) + 15.0)
+    reach_m = (np.minimum(K * DS, s0 + 2.0 * p.headway * v + v * v / np.sqrt(p.a_max * p.b) + 15.0)
                + length / 2 + 3.0)[:, None]
     dx, dy = discs.xy[None, :, 0] - px, discs.xy[None, :, 1] - py  # [n, D]
     near = dx * dx + dy * dy < reach_m * reach_m
@@ -358,8 +358,10 @@ def corridor_accel(c: Corridors, rows: np.ndarray, s: np.ndarray, v: np.ndarray,
     v_lead = np.maximum(discs.vel[dd, 0] * ch + discs.vel[dd, 1] * sh, 0.0)
     # free-road term (already clamped in acc) plus the worst leader's interaction term
     worst = np.zeros(n)
-    q = p if s0 is None else replace(p, s0=s0[ii])
-    np.minimum.at(worst, ii, idm_interaction(v[ii], gap, v[ii] - v_lead, q))
+    vi = v[ii]
+    s_star = (s0 if np.isscalar(s0) else s0[ii]) + np.maximum(
+        0.0, vi * p.headway + vi * (vi - v_lead) / (2 * np.sqrt(p.a_max * p.b)))
+    np.minimum.at(worst, ii, -p.a_max * (s_star / np.maximum(gap, 0.1)) ** 2)  # idm_interaction
     return acc + worst
 
 
@@ -550,6 +552,7 @@ class Pedestrians:
     v: np.ndarray = None
     corridors: Corridors = None
     _snap: tuple | None = None
+    _crossers: tuple | None = None  # (kerb, indices of the pedestrians with a finite kerb)
 
     def __post_init__(self):
         self.v = np.zeros(len(self.s)) if self.v is None else self.v
@@ -586,10 +589,12 @@ class Pedestrians:
 
     def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
         """Discs of the pedestrians that may enter a road (walkway strollers never reach a corridor)."""
-        keep = np.isfinite(self.kerb)
-        fut = _now_and_futures(self, np.nonzero(keep)[0], horizons)
+        if self._crossers is None or self._crossers[0] is not self.kerb:
+            self._crossers = (self.kerb, np.nonzero(np.isfinite(self.kerb))[0])
+        keep = self._crossers[1]
+        fut = _now_and_futures(self, keep, horizons)
         d = box_discs(self.boxes()[keep], self.velocity()[keep], fut)
-        d.owner = np.nonzero(keep)[0][d.owner] if len(d.owner) else d.owner
+        d.owner = keep[d.owner] if len(d.owner) else d.owner
         d.centre = self.boxes()[:, :2].copy()
         return d
 
