@@ -42,6 +42,20 @@ class IDMParams:
 # ---- paths ------------------------------------------------------------------------------------
 
 
+_BOX5 = np.ones(5) / 5
+
+
+def _gradient(f: np.ndarray) -> np.ndarray:
+    """np.gradient(f, axis=0) for unit spacing (the same operations, without its generic set-up)."""
+    if len(f) < 3:
+        return np.gradient(f, axis=0)
+    out = np.empty_like(f)
+    out[1:-1] = (f[2:] - f[:-2]) / 2.0
+    out[0] = (f[1] - f[0]) / 1.0
+    out[-1] = (f[-1] - f[-2]) / 1.0
+    return out
+
+
 @dataclass
 class Path:
     """A polyline resampled every DS metres, with heading, curvature and the lane of each sample."""
@@ -66,10 +80,11 @@ class Path:
         pts, cum = pts[keep], np.concatenate([[0.0], np.cumsum(seg[keep[1:]])])
         s = np.arange(0.0, cum[-1] + 1e-9, DS)
         xy = np.stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])], axis=1)
-        d = np.gradient(xy, axis=0)
+        d = _gradient(xy)
         heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-        kappa = np.gradient(heading) / DS
-        kappa = np.convolve(np.pad(kappa, 2, mode="edge"), np.ones(5) / 5, mode="valid")  # joints are kinks
+        kappa = _gradient(heading) / DS
+        kappa = np.convolve(np.concatenate([kappa[:1], kappa[:1], kappa, kappa[-1:], kappa[-1:]]),  # pad "edge"
+                            _BOX5, mode="valid")  # joints are kinks
         idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 1)
         lane = (np.asarray(lanes)[keep][idx] if lanes is not None else np.full(len(s), -1)).astype(np.int64)
         lim = np.asarray(limits)[keep][idx] if limits is not None else np.full(len(s), 13.9)
