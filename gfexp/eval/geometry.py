@@ -214,8 +214,13 @@ class _MapLanes:
         self.map, self.lanes = map_record, map_record.lanes
         self.ids = sorted(self.lanes)
         self.members = [(self.lanes[i], self.lanes[i].centerline) for i in self.ids]
-        self.boxes = np.array([np.r_[np.min(cl, 0), np.max(cl, 0)] for _, cl in self.members],
-                              float).reshape(-1, 4)
+        self.boxes = np.zeros((len(self.ids), 4))
+        if self.ids:  # every centreline's bounding box in two reduceat calls
+            lines = [np.asarray(cl, float).reshape(-1, 2) for _, cl in self.members]
+            flat = np.concatenate(lines)
+            start = np.cumsum([0] + [len(cl) for cl in lines[:-1]])
+            self.boxes = np.concatenate([np.minimum.reduceat(flat, start, axis=0),
+                                         np.maximum.reduceat(flat, start, axis=0)], axis=1)
         self.shapes: dict[int, tuple] = {}
 
     def valid_for(self, map_record) -> bool:
