@@ -415,8 +415,9 @@ def ego_areas(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig, *,
 def _in_lanes(geo: SceneGeometry, xy: np.ndarray) -> np.ndarray:
     """[M, L] bool: point inside (or on) each lane polygon; bounding boxes pre-filter.
 
-    One vectorised `intersects_xy` call over every (point, lane) pair whose bounding box holds
-    the point (the polygons are prepared).
+    Only lanes whose box meets the points' overall box are visited (typically two or three of
+    the scene's lanes); each gets one `intersects_xy` call on the points inside its box (the
+    polygons are prepared).
     """
     out = np.zeros((len(xy), geo.num_lanes), bool)
     if not len(xy) or not geo.num_lanes:
@@ -427,14 +428,11 @@ def _in_lanes(geo: SceneGeometry, xy: np.ndarray) -> np.ndarray:
     lanes = np.nonzero((b[:, 0] <= x1) & (b[:, 2] >= x0) & (b[:, 1] <= y1) & (b[:, 3] >= y0))[0]  # any point's box
     if not len(lanes):
         return out
-    b = b[lanes].T.copy()  # [4, L']
-    x, y = xs[:, None], ys[:, None]
-    near = (x >= b[0]) & (x <= b[2]) & (y >= b[1]) & (y <= b[3])  # [M, L']
-    m, i = np.nonzero(near)
-    if len(m):
-        polys = np.empty(len(lanes), dtype=object)
-        polys[:] = [geo.lane_polys[k] for k in lanes]
-        out[m, lanes[i]] = shapely.intersects_xy(polys[i], xs[m], ys[m])
+    for k in lanes:  # the few lanes near the points, each on contiguous 1-D coordinate rows
+        x0, y0, x1, y1 = b[k]
+        near = np.flatnonzero((xs >= x0) & (xs <= x1) & (ys >= y0) & (ys <= y1))
+        if len(near):
+            out[near, k] = shapely.intersects_xy(geo.lane_polys[k], xs[near], ys[near])
     return out
 
 
