@@ -36,6 +36,11 @@ FRONT_M = PACIFICA.rear_axle_to_center + PACIFICA.length / 2  # rear axle to fro
 REAR_M = PACIFICA.length / 2 - PACIFICA.rear_axle_to_center  # rear axle to rear bumper
 
 
+# constant arguments of the expert's own corridor_accel call (read only)
+_ROW0, _NO_OWNER = np.zeros(1, np.int64), np.array([-1])
+_LENGTH, _WIDTH = np.array([PACIFICA.length]), np.array([PACIFICA.width])
+
+
 @dataclass(frozen=True)
 class ExpertParams:
     # PDM-Closed's IDM (a_max 1.5, headway 1.5 s) with a larger standstill gap and gentler curves
@@ -159,9 +164,8 @@ class Expert:
             acc = float(corridor)
         else:
             centre = self.s + PACIFICA.rear_axle_to_center
-            acc = float(corridor_accel(self.corridors, np.zeros(1, np.int64), np.array([centre]),
-                                       np.array([self.v]), np.array([self.v0]), np.array([PACIFICA.length]),
-                                       np.array([PACIFICA.width]), np.array([-1]), discs, p.idm)[0])
+            acc = float(corridor_accel(self.corridors, _ROW0, np.array([centre]), np.array([self.v]),
+                                       np.array([self.v0]), _LENGTH, _WIDTH, _NO_OWNER, discs, p.idm)[0])
         for s_stop, light in self.stops:
             dist = s_stop - front - p.stop_margin
             if dist > -p.stop_margin and self._must_stop(light, int(lights[light]), dist):
@@ -239,9 +243,10 @@ class Expert:
         """
         p, holds, lead, cand = self.params, [], [], []
         front = self.s + FRONT_M
+        active = vehicles.active if self.conflicts else None
         for c in self.conflicts:
             j = c.j
-            if not vehicles.active[j]:
+            if not active[j]:
                 continue
             wj, lj = vehicles.width[j], vehicles.length[j]
             tail = vehicles.s[j] - lj / 2
