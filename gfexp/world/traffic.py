@@ -200,18 +200,32 @@ class Discs:
                      cat("centre", (0, 2)))
 
 
-def box_discs(boxes: np.ndarray, vel: np.ndarray, future: list[np.ndarray] = ()) -> Discs:
+def box_discs(boxes: np.ndarray, vel: np.ndarray, future: list[np.ndarray] = (), cache: dict | None = None
+              ) -> Discs:
     """Discs of boxes [A, 5] (x, y, heading, length, width) now, plus the same boxes at future poses.
 
     Args:
         future: list of [A, 3] predicted poses (x, y, heading), one per look-ahead time.
+        cache: a fleet's dict for the parts that depend on the box sizes only (offsets, radii,
+            owners; read only); the caller keeps it only while the sizes stay the same.
     """
     a = len(boxes)
     if a == 0:
         return Discs(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 2)))
     h = 1 + len(future)
-    l, w = boxes[:, 3], boxes[:, 4]
-    off = np.maximum(l / 2 - w / 2, 0.0)
+    n = 3 * h
+    const = cache.get((a, h)) if cache is not None else None
+    if const is None:
+        l, w = boxes[:, 3], boxes[:, 4]
+        r, o = np.empty((n, a)), np.empty((n, a), np.int64)
+        r[:] = w / 2
+        o[:] = _arange(a)
+        const = (np.maximum(l / 2 - w / 2, 0.0)[:, None], r.reshape(-1), o.reshape(-1))
+        for x in const:
+            x.flags.writeable = False
+        if cache is not None:
+            cache[(a, h)] = const
+    off, r, o = const
     poses = np.empty((h, a, 3))  # [H, A, 3]
     poses[0] = boxes[:, :3]
     for k, f in enumerate(future):
@@ -220,14 +234,11 @@ def box_discs(boxes: np.ndarray, vel: np.ndarray, future: list[np.ndarray] = ())
     d = np.empty((h, 1, a, 2))  # off * (cos, sin) of each pose
     d[:, 0, :, 0] = np.cos(heading)
     d[:, 0, :, 1] = np.sin(heading)
-    d *= off[:, None]
+    d *= off
     xy = poses[:, None, :, :2] + _REAR_CENTRE_FRONT * d  # [H, 3, A, 2]: rear, centre, front
-    n = 3 * h
-    r, v, o = np.empty((n, a)), np.empty((n, a, 2)), np.empty((n, a), np.int64)
-    r[:] = w / 2
+    v = np.empty((n, a, 2))
     v[:] = vel
-    o[:] = _arange(a)
-    return Discs(xy.reshape(-1, 2), r.reshape(-1), v.reshape(-1, 2), o.reshape(-1), boxes[:, :2].copy(), 3 * a)
+    return Discs(xy.reshape(-1, 2), r, v.reshape(-1, 2), o, boxes[:, :2].copy(), 3 * a)
 
 
 _REAR_CENTRE_FRONT = np.array([-1.0, 0.0, 1.0])[None, :, None, None]
@@ -415,6 +426,7 @@ class Vehicles:
     decide_every: int = 1  # steps between IDM decisions (1: every step)
     corridors: Corridors = None
     _snap: tuple | None = None
+    _sizes: tuple | None = None  # (length, width, box_discs cache)
     _tick: int = 0
     _cmd: np.ndarray = None
 
@@ -463,7 +475,9 @@ class Vehicles:
 
     def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
         fut = _now_and_futures(self, np.arange(len(self)), horizons)
-        return box_discs(self.boxes(), self.velocity(), fut)
+        if self._sizes is None or self._sizes[0] is not self.length or self._sizes[1] is not self.width:
+            self._sizes = (self.length, self.width, {})
+        return box_discs(self.boxes(), self.velocity(), fut, self._sizes[2])
 
     def step(self, discs: Discs | None, own_offset: int, lights: np.ndarray,
              corridor: np.ndarray | None = None) -> None:
@@ -567,7 +581,7 @@ class Pedestrians:
     v: np.ndarray = None
     corridors: Corridors = None
     _snap: tuple | None = None
-    _crossers: tuple | None = None  # (kerb, indices of the pedestrians with a finite kerb)
+    _crossers: tuple | None = None  # (kerb, indices of the pedestrians with a finite kerb, box_discs cache)
 
     def __post_init__(self):
         self.v = np.zeros(len(self.s)) if self.v is None else self.v
@@ -605,10 +619,10 @@ class Pedestrians:
     def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
         """Discs of the pedestrians that may enter a road (walkway strollers never reach a corridor)."""
         if self._crossers is None or self._crossers[0] is not self.kerb:
-            self._crossers = (self.kerb, np.nonzero(np.isfinite(self.kerb))[0])
+            self._crossers = (self.kerb, np.nonzero(np.isfinite(self.kerb))[0], {})
         keep = self._crossers[1]
         fut = _now_and_futures(self, keep, horizons)
-        d = box_discs(self.boxes()[keep], self.velocity()[keep], fut)
+        d = box_discs(self.boxes()[keep], self.velocity()[keep], fut, self._crossers[2])  # sizes: PEDESTRIAN_SIZE
         d.owner = keep[d.owner] if len(d.owner) else d.owner
         d.centre = self.boxes()[:, :2].copy()
         return d
