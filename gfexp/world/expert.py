@@ -121,6 +121,7 @@ class Expert:
     _state: tuple | None = None
     _box: tuple | None = None
     _yellow: dict = field(default_factory=dict)  # light id -> stop decision taken when it turned yellow
+    _disc_sizes: dict = field(default_factory=dict)  # box_discs cache (the ego's box size never changes)
 
     def __post_init__(self):
         self.corridors = Corridors.of([self.path], self.params.idm)
@@ -147,7 +148,7 @@ class Expert:
         # box centre ~ the path pose rear_axle_to_center further on (exact on straights)
         centre = self.s + PACIFICA.rear_axle_to_center
         ahead = [np.array([_pose_at(self.path, centre + self.v * float(t))]) for t in horizons]
-        return box_discs(self.box(), vel, ahead)
+        return box_discs(self.box(), vel, ahead, self._disc_sizes)
 
     # ---- decisions ---------------------------------------------------------------------------
 
