@@ -410,8 +410,46 @@ def stop_accel(v, v0, dist, p: IDMParams):
 # ---- traffic vehicles -------------------------------------------------------------------------------
 
 
+class _Movers:
+    """What vehicles and pedestrians share: agents at arc lengths `s` with speeds `v` along their
+    `corridors`, whose poses, boxes and velocities are computed once per step (`_snapshot`)."""
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+    def poses(self, ahead_s: float = 0.0) -> np.ndarray:
+        """[N, 3] centre poses, optionally `ahead_s` seconds ahead at constant speed along the path."""
+        if ahead_s == 0.0:
+            return self._snapshot()[0].copy()
+        return self.corridors.poses(self.s + self.v * ahead_s) if len(self) else np.zeros((0, 3))
+
+    def _box_size(self):
+        """(length, width), [N, 2] or one pair for all."""
+        raise NotImplementedError
+
+    def _snapshot(self, p: np.ndarray | None = None):
+        """(poses, boxes, velocity) of the current step, computed once per step (`p`: the poses at
+        self.s when the caller looked them up already)."""
+        if self._snap is None or self._snap[0] is not self.s:
+            if p is None:
+                p = self.corridors.poses(self.s) if len(self) else np.zeros((0, 3))
+            p[~self.active] = np.nan
+            boxes = np.empty((len(p), 5))
+            boxes[:, :3] = p
+            boxes[:, 3:] = self._box_size()
+            self._snap = (self.s, p, boxes, _velocity(self.v, p))
+        return self._snap[1:]
+
+    def boxes(self) -> np.ndarray:
+        """[N, 5] centre boxes; NaN once inactive (NaN never tests as near, so gone agents are ignored)."""
+        return self._snapshot()[1]
+
+    def velocity(self) -> np.ndarray:
+        return self._snapshot()[2]
+
+
 @dataclass
-class Vehicles:
+class Vehicles(_Movers):
     """IDM vehicles following fixed paths. Arrays are [N]."""
 
     paths: list[Path]
@@ -438,40 +476,13 @@ class Vehicles:
         self._stop_s = np.array([f[1] for f in flat], np.float64)
         self._stop_light = np.array([f[2] for f in flat], np.int64)
 
-    def __len__(self) -> int:
-        return len(self.s)
-
     @property
     def active(self) -> np.ndarray:
         """False once a vehicle reaches the end of its path (it has left the map)."""
         return self.s < self.corridors.last * DS - self.length / 2
 
-    def poses(self, ahead_s: float = 0.0) -> np.ndarray:
-        """[N, 3] centre poses, optionally `ahead_s` seconds ahead at constant speed along the path."""
-        if ahead_s == 0.0:
-            return self._snapshot()[0].copy()
-        return self.corridors.poses(self.s + self.v * ahead_s) if len(self) else np.zeros((0, 3))
-
-    def _snapshot(self, p: np.ndarray | None = None):
-        """(poses, boxes, velocity) of the current step, computed once per step (`p`: the poses at
-        self.s when the caller looked them up already)."""
-        if self._snap is None or self._snap[0] is not self.s:
-            if p is None:
-                p = self.corridors.poses(self.s) if len(self) else np.zeros((0, 3))
-            p[~self.active] = np.nan
-            boxes = np.empty((len(p), 5))
-            boxes[:, :3] = p
-            boxes[:, 3] = self.length
-            boxes[:, 4] = self.width
-            self._snap = (self.s, p, boxes, _velocity(self.v, p))
-        return self._snap[1:]
-
-    def boxes(self) -> np.ndarray:
-        """[N, 5] centre boxes; NaN once inactive (NaN never tests as near, so gone agents are ignored)."""
-        return self._snapshot()[1]
-
-    def velocity(self) -> np.ndarray:
-        return self._snapshot()[2]
+    def _box_size(self) -> np.ndarray:
+        return np.stack([self.length, self.width], -1)
 
     def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
         fut = _now_and_futures(self, np.arange(len(self)), horizons)
@@ -569,7 +580,7 @@ def must_stop(state: int, v: float, dist: float, p: IDMParams) -> bool:
 
 
 @dataclass
-class Pedestrians:
+class Pedestrians(_Movers):
     """Pedestrians walking along paths; those that cross a road wait at the kerb for a gap."""
 
     paths: list[Path]
@@ -587,34 +598,12 @@ class Pedestrians:
         self.v = np.zeros(len(self.s)) if self.v is None else self.v
         self.corridors = Corridors.of(self.paths, IDMParams())
 
-    def __len__(self) -> int:
-        return len(self.s)
-
     @property
     def active(self) -> np.ndarray:
         return self.s < self.corridors.last * DS
 
-    def poses(self, ahead_s: float = 0.0) -> np.ndarray:
-        if ahead_s == 0.0:
-            return self._snapshot()[0].copy()
-        return self.corridors.poses(self.s + self.v * ahead_s) if len(self) else np.zeros((0, 3))
-
-    def _snapshot(self, p: np.ndarray | None = None):
-        if self._snap is None or self._snap[0] is not self.s:
-            if p is None:
-                p = self.corridors.poses(self.s) if len(self) else np.zeros((0, 3))
-            p[~self.active] = np.nan
-            boxes = np.empty((len(p), 5))
-            boxes[:, :3] = p
-            boxes[:, 3:] = PEDESTRIAN_SIZE
-            self._snap = (self.s, p, boxes, _velocity(self.v, p))
-        return self._snap[1:]
-
-    def boxes(self) -> np.ndarray:
-        return self._snapshot()[1]
-
-    def velocity(self) -> np.ndarray:
-        return self._snapshot()[2]
+    def _box_size(self):
+        return PEDESTRIAN_SIZE
 
     def discs(self, horizons: tuple[float, ...] = ()) -> Discs:
         """Discs of the pedestrians that may enter a road (walkway strollers never reach a corridor)."""
