@@ -9,6 +9,7 @@ tokens 0.5 s apart); each finished scene leaves a marker, so a killed run resume
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import multiprocessing as mp
 import os
@@ -130,7 +131,7 @@ def generate(cfg: GeneratorConfig, root: str | Path = "results/data", *, jobs: i
     todo = [(i, kinds[i], scene_seed(cfg.seed, cfg.split, i), folder, cfg_json)
             for i in range(cfg.scenes) if not (folder / "scenes" / f"{i:07d}.json").exists()]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
-    bar = progress(total=cfg.scenes, desc=f"generate {folder.name}", stream=open(os.devnull, "w") if quiet else None)
+    bar = progress(total=cfg.scenes, desc=f"generate {folder.name}", stream=io.StringIO() if quiet else None)
     bar.update(cfg.scenes - len(todo))
     if jobs == 1:
         for job in todo:
