@@ -14,6 +14,9 @@ from gfexp.configbase import MAX_BATCH, Component, Strict, cite
 
 Weight = Annotated[float, Field(ge=0)]
 # The sub-scores each weighted average may weigh (gfexp.eval.pdm pdms_formula / epdms_formula).
+# The scorer's own version, part of every evaluation's definition (gfexp.eval.records): bump it when
+# an unchanged ScorerConfig gives other numbers. 2: EC is no longer filtered by the human (NAVSIM).
+SCORER_VERSION = "gfexp-pdm-2"
 WEIGHTED_TERMS = {"pdms_weights": ("ttc", "ep", "c"), "epdms_weights": ("ep", "ttc", "lk", "hc", "ec")}
 
 

@@ -52,7 +52,10 @@ from gfexp.world.records import CURRENT_INDEX, STEPS_PER_POSE, SceneRecord, pose
 NUM_POSES = 8
 AGENT, HUMAN, FIRST_PROPOSAL = 0, 1, 2
 EPDMS_MULTIPLIERS = ("nc", "dac", "ddc", "tlc")
-FILTERED = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")
+# Sub-metrics the human filter may override. EC is not among them: NAVSIM's `compute_final_scores`
+# (navsim/planning/script/run_pdm_score.py) adds two-frame extended comfort after the filter, so a
+# human failing EC never excuses the agent (docs/reference.md §3).
+FILTERED = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc")
 
 
 @dataclass

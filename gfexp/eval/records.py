@@ -12,8 +12,9 @@ never rewritten.
 The definition is everything an evaluation's numbers depend on: the weights (sha256 of the
 checkpoint file) or, for a baseline planner, its `planner:` block and seed; the model block (how the
 weights are read); the data block (which scenes); the effective `eval:` block (split,
-post-processor and its params, human filter, scorer and reference thresholds, METRIC entries); and
-`EVAL_VERSION`. Its key is the first 16 hex digits of the sha256 of its canonical JSON. A record is
+post-processor and its params, human filter, scorer and reference thresholds, METRIC entries);
+`EVAL_VERSION`; and the scorer's code version `SCORER_VERSION` (gfexp.eval.config), so a scorer
+fix gives every run a new record beside its old one instead of mixing two scorers in one table. Its key is the first 16 hex digits of the sha256 of its canonical JSON. A record is
 written into a hidden staging folder and renamed into place in one step, so `eval/<key>/` is
 complete or absent; an existing record is returned as it is, never recomputed over.
 
@@ -34,6 +35,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+from gfexp.eval.config import SCORER_VERSION
 from gfexp.io import file_sha256, read_json
 from gfexp.store import metrics_problem
 
@@ -85,7 +87,7 @@ def definition(resolved: dict, *, checkpoint: str | None) -> dict:
     ev = cfg["eval"]
     # `eval.human_filter` is the one the scorer uses (gfexp.eval.commands.score_rows)
     ev["scorer"] = {**ev["scorer"], "human_filter": ev["human_filter"]}
-    out = {"version": EVAL_VERSION, "data": cfg["data"], "eval": ev}
+    out = {"version": EVAL_VERSION, "scorer_version": SCORER_VERSION, "data": cfg["data"], "eval": ev}
     if checkpoint is not None:
         out.update(checkpoint=checkpoint, model=cfg["model"])
     else:

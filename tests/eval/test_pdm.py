@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from gfexp.errors import UserError
-from gfexp.eval.config import ScorerConfig
-from gfexp.eval.pdm import (aggregate, ep_v11, ep_v2, epdms_formula, human_plan, pdms_formula, score_scene,
-                            score_split)
+from gfexp.eval import comfort
+from gfexp.eval.config import ReferenceConfig, ScorerConfig
+from gfexp.eval.pdm import (HUMAN, aggregate, ep_v11, ep_v2, epdms_formula, human_plan, pdms_formula, score_scene,
+                            score_split, simulate_scenes)
 from gfexp.world.records import AgentType, LightState
 from tests.eval import scenes as S
 
@@ -121,6 +122,25 @@ def test_two_frame_comfort_uses_the_previous_token():
     assert agg["scenes"] == 2 and agg["scenes_with_prev"] == 1
     assert agg["ec"] == pytest.approx(0.5)
     assert agg["epdms"] == pytest.approx(np.mean([r.epdms for r in rows]))
+
+
+def test_extended_comfort_is_never_filtered_by_the_human():
+    # The log cruises at 10 m/s in frame a and brakes hard from frame b on: the human's own two
+    # plans disagree (its EC is 0), and so do the agent's. NAVSIM adds EC after the human filter.
+    prev = S.straight_road(token="a", ego_log=S.ego_log_along_x(10.0, x0=-5.0))
+    cur = S.straight_road(token="b", prev_token="a", ego_log=S.ego_log_along_x(10.0, accel=-4.0))
+    brake = S.plan_along(np.r_[4.0, 6.0, 7.0, 7.5, 7.6, 7.6, 7.6, 7.6])
+    on, off = (score_split([prev, cur], np.stack([CRUISE, brake]), config=ScorerConfig(human_filter=f))[1]
+               for f in (True, False))
+    sims = simulate_scenes([cur, prev], np.stack([brake, CRUISE]), ScorerConfig(), ReferenceConfig())
+    human_ec = comfort.two_frame_comfort(sims[0].states[[HUMAN]], sims[1].states[[HUMAN]], ScorerConfig())
+    assert human_ec[0] == 0.0  # the case is what it says: the human fails EC too
+    assert on.ec == off.ec == 0.0
+    assert "ec" not in on.filtered.split(";")
+    scored = {k: 1.0 if k in on.filtered.split(";") else getattr(on, k)
+              for k in ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")}
+    assert on.epdms == pytest.approx(epdms_formula(scored, ScorerConfig()))
+    assert on.epdms < epdms_formula(dict(scored, ec=1.0), ScorerConfig()) - 0.1  # EC still counts
 
 
 # ---- formulas against worked examples -------------------------------------------------------
