@@ -31,7 +31,7 @@ from gfexp.data.config import DataConfig
 from gfexp.errors import UserError
 from gfexp.eval.config import EvalConfig
 from gfexp.models.config import PlannerConfig
-from gfexp.registry import (BACKBONE, DATASET, FUSION, HEAD, JOB, METRIC, PLANNER, POSTPROC, Registry,
+from gfexp.registry import (BACKBONE, FUSION, HEAD, JOB, METRIC, PLANNER, POSTPROC, Registry,
                             import_plugins)
 # The train block is the training loop's own config; importing it brings torch in (~2 s).
 from gfexp.train_config import TrainConfig
@@ -364,9 +364,10 @@ def check_registry_names(cfg: ExperimentConfig, *, file: str | None = None) -> N
     check_planner_block(cfg, job, file=file)
     if not getattr(job, "uses_components", True):
         return  # a job that builds nothing from the config (a test job) needs no component
-    source = DATASET.get(cfg.data.source, key="data.source", file=file)
-    if hasattr(source, "check"):
-        source.check(cfg.data, file=file)  # its world, sensors and scenario kinds, before any data
+    from gfexp.data.sources.base import source_of
+
+    source = source_of(cfg.data, file=file)
+    source.check(cfg.data, file=file)  # its own keys (the world's, the sensors', scenario kinds), before any data
     if cfg.eval.postproc is not None:
         check_postproc(cfg.eval.postproc, key="eval.postproc", file=file)
     for i, name in enumerate(cfg.eval.metrics):
@@ -398,10 +399,9 @@ def check_anchors(cfg: ExperimentConfig, source: Any, *, file: str | None) -> No
     """A head's `num_anchors` cannot exceed the train split's samples (K-means needs one per
     anchor), where the data source can say how many there will be (`train_samples(data)`)."""
     k = cfg.model.head.params.get("num_anchors")
-    count = getattr(source, "train_samples", None)
-    if not isinstance(k, int) or count is None:
+    n = source.train_samples(cfg.data)
+    if not isinstance(k, int) or n is None:
         return
-    n = count(cfg.data)
     if k > n:
         raise UserError(f"more anchors than the train split's {n} samples ({cfg.data.train_scenes} scenes) "
                         "to cluster them from", file=file, key="model.head.params.num_anchors", value=k,

@@ -28,8 +28,8 @@ from pydantic import Field
 
 from gfexp.configbase import Strict, cite
 from gfexp.data.contract import NUM_FUTURE_POSES, POSE_INTERVAL_S, SIM_DT_S
+from gfexp.data.records import HISTORY_STEPS, STEPS_PER_POSE
 from gfexp.eval.planners import BasePlanner, ego_history
-from gfexp.world.records import HISTORY_STEPS, STEPS_PER_POSE
 
 
 class ConstantVelocityParams(Strict):

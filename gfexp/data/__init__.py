@@ -1,31 +1,23 @@
-"""Data sources. `synthetic` (the built-in world) is the default; each source is a DATASET entry
-with `ensure(cfg: DataConfig, split) -> Path` and `open(cfg, split) -> SampleDataset`, and
-optionally `check(cfg, file=)` (the block's own keys, before launch) and `train_samples(cfg)` (the
-train split's size, where it is known before generation)."""
+"""Data sources. `synthetic` (the built-in world) is the default; each source is a DATASET entry, a
+`gfexp.data.sources.base.DataSource` (`ensure`, `open`, `records`, `anchors`, `check`,
+`train_samples`); code opens data only through `gfexp.data.sources.base.open_split(cfg, split)`."""
 
 from __future__ import annotations
 
+from gfexp.data.sources.base import DataSource
 from gfexp.registry import DATASET
 
 
 @DATASET.register("synthetic")
-class SyntheticSource:
+class SyntheticSource(DataSource):
     """The procedural driving world, generated on first use and cached on disk."""
 
-    @staticmethod
-    def ensure(cfg, split: str):
+    def ensure(self, cfg, split: str):
         from gfexp.data.synthetic import ensure_dataset
 
         return ensure_dataset(cfg, split)
 
-    @staticmethod
-    def open(cfg, split: str):
-        from gfexp.data.synthetic import open_split
-
-        return open_split(cfg, split)
-
-    @staticmethod
-    def check(cfg, *, file: str | None = None) -> None:
+    def check(self, cfg, *, file: str | None = None) -> None:
         """`data.world` and `data.sensors` against their owners' models (an unknown key gets a
         did-you-mean), and every kind of `data.scenario_mix` against the SCENARIO registry."""
         from pydantic import ValidationError
@@ -52,8 +44,7 @@ class SyntheticSource:
             raise UserError("scenario weights sum to zero", file=file, key="data.scenario_mix",
                             value=dict(cfg.scenario_mix))
 
-    @staticmethod
-    def train_samples(cfg) -> int:
+    def train_samples(self, cfg) -> int:
         """Samples of the train split: its scenes (a filter keeps exactly that many) x tokens each."""
         from gfexp.data.synthetic import GeneratorConfig
 

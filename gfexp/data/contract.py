@@ -213,3 +213,30 @@ def status_vector(command: int, velocity_xy, acceleration_xy) -> np.ndarray:
     out[4:6] = velocity_xy
     out[6:8] = acceleration_xy
     return out
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A metric raster: `shape` cells of `cell` metres, cell (0, 0) has its corner at (x0, y0)."""
+
+    x0: float
+    y0: float
+    cell: float
+    shape: tuple[int, int]  # (nx, ny): axis 0 is x, axis 1 is y
+
+    def index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cell indices (i, j) of points [N, 2] and a mask of those inside the grid."""
+        i = np.floor((xy[:, 0] - self.x0) / self.cell).astype(np.int64)
+        j = np.floor((xy[:, 1] - self.y0) / self.cell).astype(np.int64)
+        inside = (i >= 0) & (i < self.shape[0]) & (j >= 0) & (j < self.shape[1])
+        return i, j, inside
+
+    def centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cell-centre coordinates along each axis: x [nx], y [ny]."""
+        return (self.x0 + (np.arange(self.shape[0]) + 0.5) * self.cell,
+                self.y0 + (np.arange(self.shape[1]) + 0.5) * self.cell)
+
+
+def bev_grid(preset: Preset) -> Grid:
+    """The semantic BEV target grid: x in [0, 32] m, y in [-32, 32] m."""
+    return Grid(0.0, -BEV_RANGE_M, preset.bev_cell_m, tuple(preset.bev_hw))

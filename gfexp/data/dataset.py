@@ -27,8 +27,8 @@ import torch
 from torch.utils.data import Dataset
 
 from gfexp.data.contract import LIDAR_HIST_MAX, Features, Preset, Targets
+from gfexp.data.records import SceneRecord
 from gfexp.errors import UserError
-from gfexp.world.records import SceneRecord
 
 MANIFEST = "manifest.json"
 

@@ -134,7 +134,7 @@ def standstill_plan(num_poses: int = NUM_POSES) -> np.ndarray:
 
 def trivial_plan(record, planner: str) -> np.ndarray:
     """The trivial planner's plan for a scene record (velocity from the current ego state)."""
-    from gfexp.world.records import CURRENT_INDEX, Ego
+    from gfexp.data.records import CURRENT_INDEX, Ego
 
     if planner == "constant_velocity":
         return constant_velocity_plan(record.ego_log[CURRENT_INDEX, [Ego.VX, Ego.VY]])

@@ -45,7 +45,7 @@ from gfexp.progress import progress
 SPLITS = ("train", "val", "test")
 # Source files whose content defines what a generated sample is. Editing any of them changes the
 # dataset hash, so a stale cache can never be read as if it were current.
-_CODE_GLOBS = ("world/*.py", "data/contract.py", "data/dataset.py", "data/synthetic.py", "io.py")
+_CODE_GLOBS = ("world/*.py", "data/contract.py", "data/records.py", "data/dataset.py", "data/synthetic.py", "io.py")
 # With a scene filter on, the scorer's code decides which scenes are kept: it joins the hash then.
 _FILTER_CODE_GLOBS = ("data/filter.py", "eval/pdm.py", "eval/collision.py", "eval/comfort.py",
                       "eval/geometry.py", "eval/reference.py", "eval/config.py")

@@ -33,8 +33,8 @@ from typing import Callable
 
 import numpy as np
 
+from gfexp.data.records import CURRENT_INDEX, NUM_STEPS, LightState, SceneRecord
 from gfexp.eval.config import ClosedLoopConfig, Penalties
-from gfexp.world.records import CURRENT_INDEX, NUM_STEPS, LightState, SceneRecord
 from gfexp.world.routes import ABILITIES, Route
 
 INFRACTIONS = ("pedestrian", "vehicle", "static", "red_light", "stop_sign", "off_road", "route_deviation")
@@ -152,7 +152,7 @@ class _Progress:
         """Stop lines the ego's tail crossed while red since the last call (CARLA's rule: the
         segment 0.8 half-lengths behind the box centre, so stopping a metre past the line is
         no infraction, unlike the world's own front-bumper `StepInfo.red_light`)."""
-        from gfexp.world.records import PACIFICA
+        from gfexp.data.records import PACIFICA
 
         tail = float(path.project(world.ego[None, :2])[0]) + PACIFICA.rear_axle_to_center - 0.4 * PACIFICA.length
         prev, prev_step = self.tail if self.tail is not None else (tail, step)

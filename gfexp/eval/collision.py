@@ -16,9 +16,9 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
+from gfexp.data.records import AgentType, Ego, box_corners, wrap_angle
 from gfexp.eval.config import ScorerConfig
 from gfexp.eval.geometry import EgoAreas, SceneGeometry, ego_boxes, speed
-from gfexp.world.records import AgentType, Ego, box_corners, wrap_angle
 
 
 def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:

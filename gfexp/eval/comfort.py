@@ -16,8 +16,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import savgol_filter
 
+from gfexp.data.records import PACIFICA, Ego
 from gfexp.eval.config import ScorerConfig
-from gfexp.world.records import PACIFICA, Ego
 
 
 @dataclass

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 from shapely.ops import substring
 
 from gfexp.eval.config import ScorerConfig
-from gfexp.world.records import (CURRENT_INDEX, PACIFICA, Ego, LightState, SceneRecord, box_corners,
+from gfexp.data.records import (CURRENT_INDEX, PACIFICA, Ego, LightState, SceneRecord, box_corners,
                                  ego_box)
 
 

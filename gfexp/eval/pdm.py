@@ -47,7 +47,7 @@ from gfexp.eval.geometry import SceneGeometry, build_geometry, ego_areas, path_p
 from gfexp.eval.reference import reference_proposals
 from gfexp.progress import progress
 from gfexp.world import control
-from gfexp.world.records import CURRENT_INDEX, STEPS_PER_POSE, SceneRecord, poses_world_to_ego
+from gfexp.data.records import CURRENT_INDEX, STEPS_PER_POSE, SceneRecord, poses_world_to_ego
 
 NUM_POSES = 8
 AGENT, HUMAN, FIRST_PROPOSAL = 0, 1, 2

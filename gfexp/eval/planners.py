@@ -34,7 +34,7 @@ from gfexp.configbase import Component, Strict
 from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM
 from gfexp.errors import RunFailure, UserError
 from gfexp.registry import PLANNER
-from gfexp.world.records import CURRENT_INDEX, STEPS_PER_POSE, SceneRecord, poses_world_to_ego
+from gfexp.data.records import CURRENT_INDEX, STEPS_PER_POSE, SceneRecord, poses_world_to_ego
 
 PLAN_SHAPE = (NUM_FUTURE_POSES, POSE_DIM)  # 8 poses (x, y, heading) at 0.5 s, current ego frame
 

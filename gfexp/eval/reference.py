@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from gfexp.eval.config import ReferenceConfig
 from gfexp.eval.geometry import Polyline, SceneGeometry
-from gfexp.world.records import (CURRENT_INDEX, PACIFICA, STEPS_PER_POSE, Ego, LightState,
+from gfexp.data.records import (CURRENT_INDEX, PACIFICA, STEPS_PER_POSE, Ego, LightState,
                                  poses_world_to_ego, wrap_angle)
 
 

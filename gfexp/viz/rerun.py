@@ -30,7 +30,7 @@ import scipy.linalg
 
 from gfexp.data.contract import BEV_CLASSES, LIDAR_SPLIT_HEIGHT_M, VIEWS, Features, Targets
 from gfexp.viz.scene import MAP_LAYERS, ego_scene
-from gfexp.world.records import AgentType, SceneRecord
+from gfexp.data.records import AgentType, SceneRecord
 
 CLASS_COLORS = [(0, 0, 0), (90, 90, 90), (200, 170, 120), (250, 250, 250), (255, 140, 0), (40, 110, 255),
                 (230, 40, 60)]

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gfexp.world.records import CURRENT_INDEX, AgentType, SceneRecord, box_corners, ego_box, world_to_ego
+from gfexp.data.records import CURRENT_INDEX, AgentType, SceneRecord, box_corners, ego_box, world_to_ego
 
 MAP_LAYERS = ("walkways", "crosswalks", "intersections")
 

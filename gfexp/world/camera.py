@@ -27,11 +27,11 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from gfexp.configbase import Strict, cite
-from gfexp.data.contract import VIEWS
+from gfexp.data.contract import VIEWS, Grid
+from gfexp.data.records import AgentType, box_corners
 from gfexp.errors import UserError
 from gfexp.world.lidar import face_normals, ray_box_hits
-from gfexp.world.raster import Grid, expand_rects
-from gfexp.world.records import AgentType, box_corners
+from gfexp.world.raster import expand_rects
 
 # Surface colours in raster.SURFACES order: offroad, road, walkway, crosswalk, marking.
 SURFACE_RGB = np.array([[0.36, 0.50, 0.30], [0.30, 0.30, 0.32], [0.62, 0.60, 0.56],

@@ -25,8 +25,8 @@ import numpy as np
 from scipy.linalg import solveh_banded
 
 from gfexp.data.contract import POSE_INTERVAL_S, SIM_DT_S
+from gfexp.data.records import EGO_STATE_DIM, PACIFICA, Ego, VehicleParams, wrap_angle
 from gfexp.errors import UserError
-from gfexp.world.records import EGO_STATE_DIM, PACIFICA, Ego, VehicleParams, wrap_angle
 
 ACCEL_TIME_CONSTANT = 0.2  # s, first-order lag on longitudinal acceleration (NAVSIM)
 STEER_TIME_CONSTANT = 0.05  # s, first-order lag on the steering angle (NAVSIM)

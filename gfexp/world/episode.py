@@ -13,8 +13,7 @@ import numpy as np
 import shapely
 
 from gfexp.data.contract import COMMANDS
-from gfexp.world.expert import Expert, states_on_path
-from gfexp.world.records import (
+from gfexp.data.records import (
     CURRENT_INDEX,
     NUM_STEPS,
     PACIFICA,
@@ -25,6 +24,7 @@ from gfexp.world.records import (
     SceneRecord,
     wrap_angle,
 )
+from gfexp.world.expert import Expert, states_on_path
 from gfexp.world.traffic import (
     DS,
     Corridors,

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gfexp.world.records import EGO_STATE_DIM, PACIFICA, Ego, LightState, ego_box
+from gfexp.data.records import EGO_STATE_DIM, PACIFICA, Ego, LightState, ego_box
 from gfexp.world.traffic import (
     DS,
     DT,

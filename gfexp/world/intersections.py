@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from gfexp.data.records import TrafficLight, wrap_angle
 from gfexp.world.map import (
     MapBuilder,
     RoadLanes,
@@ -23,7 +24,6 @@ from gfexp.world.map import (
     bezier,
     straight_line,
 )
-from gfexp.world.records import TrafficLight, wrap_angle
 
 ARM_HEADINGS = {"east": 0.0, "north": np.pi / 2, "west": np.pi, "south": -np.pi / 2}
 CROSSWALK_WIDTH_M = 3.0

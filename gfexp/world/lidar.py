@@ -21,7 +21,7 @@ from gfexp.configbase import Strict, cite
 from gfexp.data.contract import LIDAR_HIST_MAX, LIDAR_RANGE_M, LIDAR_SPLIT_HEIGHT_M, Preset
 from gfexp.errors import UserError
 from gfexp.world.raster import expand_rects
-from gfexp.world.records import PACIFICA, box_corners, wrap_angle
+from gfexp.data.records import PACIFICA, box_corners, wrap_angle
 
 
 class LidarConfig(Strict):

@@ -18,7 +18,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from gfexp.world.records import Lane, MapRecord, TrafficLight
+from gfexp.data.records import Lane, MapRecord, TrafficLight
 
 SAMPLE_M = 1.0  # spacing of the points of built centrelines and reference lines
 

@@ -27,38 +27,11 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from gfexp.data.contract import BEV_CLASSES, BEV_RANGE_M, Preset
-from gfexp.world.records import box_corners
+from gfexp.data.contract import BEV_CLASSES, Grid
+from gfexp.data.records import box_corners
 
 CLASS = {name: i for i, name in enumerate(BEV_CLASSES)}
 CENTERLINE_WIDTH_M = 0.5  # NAVSIM draws centrelines 2 px wide at 0.25 m/px
-
-
-@dataclass(frozen=True)
-class Grid:
-    """A metric raster: `shape` cells of `cell` metres, cell (0, 0) has its corner at (x0, y0)."""
-
-    x0: float
-    y0: float
-    cell: float
-    shape: tuple[int, int]  # (nx, ny): axis 0 is x, axis 1 is y
-
-    def index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Cell indices (i, j) of points [N, 2] and a mask of those inside the grid."""
-        i = np.floor((xy[:, 0] - self.x0) / self.cell).astype(np.int64)
-        j = np.floor((xy[:, 1] - self.y0) / self.cell).astype(np.int64)
-        inside = (i >= 0) & (i < self.shape[0]) & (j >= 0) & (j < self.shape[1])
-        return i, j, inside
-
-    def centres(self) -> tuple[np.ndarray, np.ndarray]:
-        """Cell-centre coordinates along each axis: x [nx], y [ny]."""
-        return (self.x0 + (np.arange(self.shape[0]) + 0.5) * self.cell,
-                self.y0 + (np.arange(self.shape[1]) + 0.5) * self.cell)
-
-
-def bev_grid(preset: Preset) -> Grid:
-    """The semantic BEV target grid: x in [0, 32] m, y in [-32, 32] m."""
-    return Grid(0.0, -BEV_RANGE_M, preset.bev_cell_m, tuple(preset.bev_hw))
 
 
 def expand_ranges(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

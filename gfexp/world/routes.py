@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import shapely
 
+from gfexp.data.records import LightState
 from gfexp.errors import UserError
-from gfexp.world.records import LightState
 from gfexp.world.scenarios import KINDS
 
 ABILITIES: dict[str, tuple[str, ...]] = {

@@ -21,11 +21,12 @@ import shapely
 import torch
 
 from gfexp.configbase import Strict
-from gfexp.data.contract import LIDAR_RANGE_M, NUM_FUTURE_POSES, Features, Preset, Targets, status_vector
+from gfexp.data.contract import (LIDAR_RANGE_M, NUM_FUTURE_POSES, Features, Preset, Targets, bev_grid,
+                                 status_vector)
 from gfexp.world.camera import CameraRig, render_cameras, rig_rays
 from gfexp.world.lidar import LidarConfig, cast_lidar, lidar_histogram
-from gfexp.world.raster import CLASS, EgoScene, bev_grid, semantic_bev, surface_texture
-from gfexp.world.records import (
+from gfexp.world.raster import CLASS, EgoScene, semantic_bev, surface_texture
+from gfexp.data.records import (
     CURRENT_INDEX, STEPS_PER_POSE, AgentType, Ego, SceneRecord, ego_to_world, poses_world_to_ego,
     world_to_ego,
 )

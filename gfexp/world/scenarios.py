@@ -28,13 +28,7 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from gfexp.configbase import Strict
-from gfexp.errors import UserError
-from gfexp.registry import SCENARIO
-from gfexp.world.episode import Placer, Setup, cut_records, simulate
-from gfexp.world.expert import FRONT_M
-from gfexp.world.intersections import Intersection, add_intersection, turn_of
-from gfexp.world.map import MapBuilder, RoadSpec, add_merge, add_road, reference_line
-from gfexp.world.records import (
+from gfexp.data.records import (
     CURRENT_INDEX,
     NUM_STEPS,
     STEPS_PER_POSE,
@@ -42,6 +36,12 @@ from gfexp.world.records import (
     LightState,
     SceneRecord,
 )
+from gfexp.errors import UserError
+from gfexp.registry import SCENARIO
+from gfexp.world.episode import Placer, Setup, cut_records, simulate
+from gfexp.world.expert import FRONT_M
+from gfexp.world.intersections import Intersection, add_intersection, turn_of
+from gfexp.world.map import MapBuilder, RoadSpec, add_merge, add_road, reference_line
 from gfexp.world.traffic import DT, Path, lane_change, light_schedule
 
 KINDS = ("free_driving", "turn_protected", "turn_unprotected", "merge", "overtake", "emergency_cut_in",

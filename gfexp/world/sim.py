@@ -21,6 +21,18 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from gfexp.data.records import (
+    CURRENT_INDEX,
+    EGO_STATE_DIM,
+    NUM_STEPS,
+    AgentType,
+    Ego,
+    LightState,
+    SceneRecord,
+    box_corners,
+    ego_box,
+    wrap_angle,
+)
 from gfexp.errors import UserError
 from gfexp.world import control
 from gfexp.world.episode import (
@@ -33,18 +45,6 @@ from gfexp.world.episode import (
     traffic_step,
 )
 from gfexp.world.expert import FRONT_M
-from gfexp.world.records import (
-    CURRENT_INDEX,
-    EGO_STATE_DIM,
-    NUM_STEPS,
-    AgentType,
-    Ego,
-    LightState,
-    SceneRecord,
-    box_corners,
-    ego_box,
-    wrap_angle,
-)
 from gfexp.world.scenarios import WorldConfig, build_setup
 from gfexp.world.traffic import box_discs
 

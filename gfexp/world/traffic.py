@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gfexp.world.records import LightState, MapRecord, TrafficLight
+from gfexp.data.records import LightState, MapRecord, TrafficLight
 
 DS = 1.0  # path sample spacing, m
 DT = 0.1  # simulation step, s

@@ -17,13 +17,13 @@ from gfexp.configbase import Component
 from gfexp.data.config import DataConfig
 from gfexp.data.contract import collate
 from gfexp.data.dataset import SampleDataset
+from gfexp.data.records import CURRENT_INDEX, Ego
 from gfexp.data.synthetic import ensure_dataset
 from gfexp.errors import UserError
 from gfexp.eval.commands import score_plans
 from gfexp.eval.pdm import score_split
 from gfexp.eval.planners import build_planner, ego_history, evaluate_planner, plan_split
 from gfexp.registry import JOB, PLANNER
-from gfexp.world.records import CURRENT_INDEX, Ego
 
 REPO = Path(__file__).resolve().parents[2]
 BASELINES = ("standstill", "constant_velocity", "ego_mlp", "pdm_closed", "expert")

@@ -11,7 +11,7 @@ from gfexp.data.filter import (NAVSIM_RULE, SceneFilter, constant_velocity_plan,
                                resolve_filter)
 from gfexp.data.synthetic import GeneratorConfig, dataset_dir, ensure_dataset, generate
 from gfexp.errors import UserError
-from gfexp.world.records import LightState
+from gfexp.data.records import LightState
 from gfexp.world.scenarios import generate_episode
 from tests.eval.scenes import agent, box_track, crossing, ego_log_along_x, straight_road
 

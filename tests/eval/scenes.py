@@ -11,7 +11,7 @@ import numpy as np
 import shapely
 
 from gfexp.world.control import states_from_poses
-from gfexp.world.records import (CURRENT_INDEX, NUM_STEPS, AgentType, Lane, LightState, MapRecord,
+from gfexp.data.records import (CURRENT_INDEX, NUM_STEPS, AgentType, Lane, LightState, MapRecord,
                                  SceneRecord, TrafficLight)
 
 W = 3.5  # lane width

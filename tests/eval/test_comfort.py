@@ -5,7 +5,7 @@ from scipy.signal import savgol_filter
 
 from gfexp.eval.comfort import _sg, comfort, comfort_signals, history_comfort, two_frame_comfort
 from gfexp.eval.config import ScorerConfig
-from gfexp.world.records import CURRENT_INDEX
+from gfexp.data.records import CURRENT_INDEX
 from tests.eval import scenes as S
 
 CFG = ScorerConfig()

@@ -3,12 +3,22 @@
 import numpy as np
 import pytest
 
+from gfexp.data.records import AgentType, LightState
 from gfexp.errors import UserError
 from gfexp.eval import comfort
 from gfexp.eval.config import ReferenceConfig, ScorerConfig
-from gfexp.eval.pdm import (HUMAN, aggregate, ep_v11, ep_v2, epdms_formula, human_plan, pdms_formula, score_scene,
-                            score_split, simulate_scenes)
-from gfexp.world.records import AgentType, LightState
+from gfexp.eval.pdm import (
+    HUMAN,
+    aggregate,
+    ep_v2,
+    ep_v11,
+    epdms_formula,
+    human_plan,
+    pdms_formula,
+    score_scene,
+    score_split,
+    simulate_scenes,
+)
 from tests.eval import scenes as S
 
 T = S.POSE_T
@@ -210,8 +220,8 @@ def test_lane_keeping_run_length_skips_intersections():
 def test_driving_direction_thresholds_worked_example():
     from types import SimpleNamespace
 
+    from gfexp.data.records import CURRENT_INDEX
     from gfexp.eval.pdm import _ddc
-    from gfexp.world.records import CURRENT_INDEX
 
     cfg = ScorerConfig()
     states = np.repeat(S.ego_log_along_x(10.0)[None, CURRENT_INDEX:], 4, 0)  # 1 m per step

@@ -17,7 +17,7 @@ from gfexp.report.page import worst_scenes
 from gfexp.tracking import EpochCurves
 from gfexp.viz.rerun import gaussian_outlines
 from gfexp.viz.scene import EgoScene
-from gfexp.world.records import AgentType
+from gfexp.data.records import AgentType
 
 
 def test_pareto_front_is_the_non_dominated_points_by_cost():

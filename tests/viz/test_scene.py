@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import shapely
 
+from gfexp.data.records import CURRENT_INDEX, PACIFICA, AgentType
 from gfexp.viz.scene import ego_scene
-from gfexp.world.records import CURRENT_INDEX, PACIFICA, AgentType
 from tests.eval.scenes import _record, agent, box_track, ego_log_along_x, straight_road
 
 

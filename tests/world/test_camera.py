@@ -6,8 +6,9 @@ from gfexp.world.camera import (
     AMBIENT, BOX_RGB, SKY_RGB, SUN_DIR, SURFACE_RGB, CameraRig, CameraView, lidar2img, project,
     render_cameras, rig_rays,
 )
-from gfexp.world.raster import SURFACES, Grid
-from gfexp.world.records import AgentType
+from gfexp.data.contract import Grid
+from gfexp.world.raster import SURFACES
+from gfexp.data.records import AgentType
 
 HW = (96, 160)
 RIG = CameraRig()

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from gfexp.data.records import EGO_STATE_DIM, PACIFICA, Ego, wrap_angle
 from gfexp.errors import UserError
 from gfexp.world.control import (
     LQRTracker,
@@ -12,7 +13,6 @@ from gfexp.world.control import (
     simulate_plan,
     states_from_poses,
 )
-from gfexp.world.records import EGO_STATE_DIM, PACIFICA, Ego, wrap_angle
 
 DT = 0.1
 T41 = np.arange(41) * DT

@@ -3,14 +3,14 @@ import pytest
 import shapely
 from scipy.signal import savgol_filter
 
-from gfexp.world import control
-from gfexp.world.records import (
+from gfexp.data.records import (
     CURRENT_INDEX,
     Ego,
     box_corners,
     ego_box,
     poses_world_to_ego,
 )
+from gfexp.world import control
 from gfexp.world.scenarios import KINDS, generate_episode
 
 CALM = ("free_driving", "turn_protected", "merge", "overtake", "give_way", "traffic_light")

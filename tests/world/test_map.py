@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import shapely
 
+from gfexp.data.records import wrap_angle
 from gfexp.world.intersections import add_intersection, turn_of
 from gfexp.world.map import (
     MapBuilder,
@@ -12,7 +13,6 @@ from gfexp.world.map import (
     reference_line,
     smoothstep,
 )
-from gfexp.world.records import wrap_angle
 
 
 def _heading(line):

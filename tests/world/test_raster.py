@@ -1,12 +1,12 @@
 import numpy as np
 import shapely
 
-from gfexp.data.contract import Preset
+from gfexp.data.contract import Grid, Preset, bev_grid
+from gfexp.data.records import AgentType
 from gfexp.world.raster import (
-    CLASS, EgoScene, Grid, bev_grid, expand_rects, polygon_edges, polyline_mask, segments,
+    CLASS, EgoScene, expand_rects, polygon_edges, polyline_mask, segments,
     semantic_bev, winding_mask,
 )
-from gfexp.world.records import AgentType
 from gfexp.world.sample import BOX_CLASS
 
 PAPER = Preset.get("paper")

@@ -1,7 +1,7 @@
 import numpy as np
 import shapely
 
-from gfexp.world.records import (
+from gfexp.data.records import (
     CURRENT_INDEX, EGO_STATE_DIM, NUM_STEPS, Lane, MapRecord, SceneRecord, TrafficLight, box_corners,
     ego_to_world, poses_ego_to_world, poses_world_to_ego, world_to_ego,
 )

@@ -7,7 +7,7 @@ from gfexp.data.contract import Preset
 from gfexp.errors import UserError
 from gfexp.world.camera import CameraRig, lidar2img
 from gfexp.world.raster import CLASS
-from gfexp.world.records import (
+from gfexp.data.records import (
     CURRENT_INDEX, EGO_STATE_DIM, NUM_STEPS, AgentType, Ego, Lane, MapRecord, SceneRecord, ego_to_world,
 )
 from gfexp.world.lidar import lidar_histogram

@@ -2,10 +2,7 @@ import numpy as np
 import pytest
 import shapely
 
-from gfexp.errors import UserError
-from gfexp.registry import SCENARIO
-from gfexp.world.expert import FRONT_M
-from gfexp.world.records import (
+from gfexp.data.records import (
     CURRENT_INDEX,
     EGO_STATE_DIM,
     NUM_STEPS,
@@ -15,6 +12,9 @@ from gfexp.world.records import (
     SceneRecord,
     wrap_angle,
 )
+from gfexp.errors import UserError
+from gfexp.registry import SCENARIO
+from gfexp.world.expert import FRONT_M
 from gfexp.world.scenarios import KINDS, WorldConfig, generate_episode, sample_kinds
 from gfexp.world.traffic import Path
 

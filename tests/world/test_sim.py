@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from gfexp.data.records import CURRENT_INDEX, NUM_STEPS, Ego, poses_world_to_ego
 from gfexp.errors import UserError
-from gfexp.world.records import CURRENT_INDEX, NUM_STEPS, Ego, poses_world_to_ego
 from gfexp.world.sim import World
 
 

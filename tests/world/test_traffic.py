@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from gfexp.world.records import LightState
+from gfexp.data.records import LightState
 from gfexp.world.traffic import (
     DS,
     Discs,

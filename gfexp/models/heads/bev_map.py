@@ -29,17 +29,16 @@ from torch.autograd.function import once_differentiable
 from torch.utils.checkpoint import checkpoint
 
 from gfexp.configbase import Strict, cite
-from gfexp.data.contract import BEV_RANGE_M, NUM_BEV_CLASSES, Preset
+from gfexp.data.contract import BEV_RANGE_M, NUM_BEV_CLASSES, Preset, bev_grid
 from gfexp.errors import UserError
 from gfexp.models.heads.base import parse_params
 from gfexp.models.losses import lovasz_softmax, nll_from_log_probs
 from gfexp.models.repr import GaussianSet, ReprSpec, SceneRepr
-from gfexp.world.raster import bev_grid
 
 
 def target_grid_centres(preset: Preset) -> torch.Tensor:
     """Metric centres of the contract's `bev_semantic` cells, from the one grid definition the
-    rasteriser also paints with (`gfexp.world.raster.bev_grid`): rows x from 0 to 32 m forward,
+    rasteriser also paints with (`gfexp.data.contract.bev_grid`): rows x from 0 to 32 m forward,
     columns y from -32 m (column 0, right) to +32 m (left).
 
     Returns:

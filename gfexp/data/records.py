@@ -23,7 +23,12 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from gfexp.data.contract import NUM_FUTURE_POSES, NUM_HISTORY_FRAMES, POSE_INTERVAL_S, SIM_DT_S
+from gfexp.data.contract import (
+    NUM_FUTURE_POSES,
+    NUM_HISTORY_FRAMES,
+    POSE_INTERVAL_S,
+    SIM_DT_S,
+)
 from gfexp.io import write_npz
 
 STEPS_PER_POSE = round(POSE_INTERVAL_S / SIM_DT_S)  # 5
