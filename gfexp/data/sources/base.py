@@ -18,10 +18,12 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # torch-free at import: `gfexp --help` loads the registry through this module
+    import numpy as np
 
-from gfexp.data.records import SceneRecord
+    from gfexp.data.records import SceneRecord
 
 SPLITS = ("train", "val", "test")
 
@@ -43,12 +45,12 @@ class DataSource(ABC):
 
         return SampleDataset(self.ensure(cfg, split))
 
-    def records(self, cfg, split: str) -> list[SceneRecord]:
+    def records(self, cfg, split: str) -> "list[SceneRecord]":
         """Every scene record of the split, in token order (what the scorer needs)."""
         ds = self.open(cfg, split)
         return [ds.record(t) for t in ds.tokens]
 
-    def anchors(self, cfg, k: int) -> np.ndarray:
+    def anchors(self, cfg, k: int) -> "np.ndarray":
         """The K-means trajectory vocabulary [k, 8, 2] of the train split (`gfexp.data.anchors`)."""
         from gfexp.data.anchors import load_anchors
 
