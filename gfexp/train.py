@@ -340,7 +340,8 @@ def _train_step(loop: _Loop, feats, targs, cfg: TrainConfig, device: torch.devic
     lr = loop.schedule.lr_at(loop.schedule.step_count)  # the rate this update used (lr_mult 1)
     loop.schedule.step()
     loop.step += 1
-    return {**{k: float(v.detach()) for k, v in losses.items()}, "lr": lr, "grad_norm": grad_norm}
+    return {**{k: float(v.detach()) for k, v in losses.items()}, **loop.model.head.step_scalars(),
+            "lr": lr, "grad_norm": grad_norm}
 
 
 def _grad_norm(model: torch.nn.Module, clip: float | None) -> float:
@@ -418,10 +419,13 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
     val_set = resolve_val(data, val_data)
     if len(dataset) == 0:
         raise UserError("the training split is empty", key="data.train_scenes")
-    k = model_cfg.head.params.get("num_anchors", 20)
-    anchors_t = resolve_anchors(dataset, anchors, k) if model_cfg.head.name == "cascade" else None
+    from gfexp.registry import HEAD
+
+    k = HEAD.get(model_cfg.head.name, key="model.head.name").vocabulary_size(model_cfg.head.params)
+    anchors_t = resolve_anchors(dataset, anchors, k) if k is not None else None
     seed_everything(train_cfg.seed)
     model = build_planner(model_cfg, preset, anchors=anchors_t).to(device)
+    model.head.bind_data([d for d in (dataset, val_set) if d is not None])  # e.g. the scorer head's targets
     steps_per_epoch = math.ceil(len(dataset) / train_cfg.batch_size)
     if train_cfg.max_steps_per_epoch is not None:
         steps_per_epoch = min(steps_per_epoch, train_cfg.max_steps_per_epoch)

@@ -148,16 +148,18 @@ def _rows(areas, n: int):
     return type(areas)(**{k: v[:n] for k, v in vars(areas).items()})
 
 
-def row_metrics(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig) -> dict[str, np.ndarray]:
+def row_metrics(geo: SceneGeometry, states: np.ndarray, cfg: ScorerConfig, *,
+                scored: int = FIRST_PROPOSAL) -> dict[str, np.ndarray]:
     """Every per-row sub-metric except EP and EC, for states [N, 41, 9]. Values [N].
 
-    LK and HC enter only the planner's and the human's scores, so the proposal rows carry 1.
+    LK and HC enter only the scores of the first `scored` rows (the planner's and the human's; for
+    `score_candidates` every candidate's too), so the reference proposal rows carry 1.
     """
     boxes = collision.ego_boxes(states)  # shared by every sub-metric below
-    areas = ego_areas(geo, states, cfg, deviation_rows=FIRST_PROPOSAL, boxes=boxes)
+    areas = ego_areas(geo, states, cfg, deviation_rows=scored, boxes=boxes)
     lk, hc = np.ones(len(states)), np.ones(len(states))
-    lk[:FIRST_PROPOSAL] = _lk(_rows(areas, FIRST_PROPOSAL), cfg)
-    hc[:FIRST_PROPOSAL] = comfort.history_comfort(geo.record.ego_log[:CURRENT_INDEX], states[:FIRST_PROPOSAL], cfg)
+    lk[:scored] = _lk(_rows(areas, scored), cfg)
+    hc[:scored] = comfort.history_comfort(geo.record.ego_log[:CURRENT_INDEX], states[:scored], cfg)
     nc, overlaps, first = collision.no_collision(geo, states, areas, cfg, boxes=boxes)
     centre = boxes[:, [0, -1], :2]
     s = path_progress(geo, centre)
@@ -205,14 +207,16 @@ def ep_v2(raw: np.ndarray, mult: np.ndarray, ref_raw: float, ref_mult: float, cf
     return np.where(norm > cfg.ep_min_progress, np.clip(raw / np.maximum(norm, 1e-9), 0, 1), 1.0)
 
 
-def _with_ep(m: dict, cfg: ScorerConfig) -> tuple[dict, int]:
-    """Add EP to every row: pick the reference among the proposals, then normalise by it."""
+def _with_ep(m: dict, cfg: ScorerConfig, first: int = FIRST_PROPOSAL) -> tuple[dict, int]:
+    """Add EP to every row: pick the reference among the proposals (rows `first`..), then normalise
+    by it. Each row's EP depends only on its own progress and the reference's, so any number of
+    planner rows can share one call."""
     raw = m["progress"]
     m11, m2 = m["nc"] * m["dac"], np.prod([m[k] for k in EPDMS_MULTIPLIERS], axis=0)
-    props = slice(FIRST_PROPOSAL, None)
+    props = slice(first, None)
     best = np.max(raw[props] * m11[props])
     own = dict(m, ep_pdms=ep_v11(raw, m11, best, 1.0, cfg), ec=np.ones_like(raw))
-    ref = FIRST_PROPOSAL + int(np.argmax(pdms_formula({k: v[props] for k, v in own.items()}, cfg)))
+    ref = first + int(np.argmax(pdms_formula({k: v[props] for k, v in own.items()}, cfg)))
     m = dict(m, ep_pdms=ep_v11(raw, m11, raw[ref], m11[ref], cfg), ep=ep_v2(raw, m2, raw[ref], m2[ref], cfg))
     return m, ref
 
@@ -251,6 +255,44 @@ def simulate_scenes(records: Sequence[SceneRecord], plans: np.ndarray, cfg: Scor
         m, ref = _with_ep(row_metrics(geo, st, cfg), cfg)
         out.append(SceneSim(rec, st, m, ref, batch[len(out)]))
     return out
+
+
+# Per-candidate targets of the `scorer` planning head (gfexp.models.heads.scorer): the sub-metrics a
+# single frame defines (EC needs the plan of 0.5 s earlier), then the unfiltered EPDMS (EC = 1) and PDMS.
+CANDIDATE_METRICS = ("nc", "dac", "ddc", "tlc", "ttc", "ep", "c", "lk", "hc")
+CANDIDATE_COLUMNS = CANDIDATE_METRICS + ("epdms", "pdms")
+
+
+def score_candidates(records: Sequence[SceneRecord], candidates: np.ndarray, cfg: ScorerConfig,
+                     ref_cfg: ReferenceConfig) -> np.ndarray:
+    """Score K candidate plans per scene as if each were the planner's, in one tracker call.
+
+    Args:
+        candidates: [S, K, 8, 3] plans in each scene's current ego frame.
+    Returns:
+        [S, K, len(CANDIDATE_COLUMNS)] float32: each candidate's sub-metrics (unfiltered: a target of
+        what the plan does, not of what the human filter forgives), its EPDMS with EC = 1 and PDMS.
+        Row for row equal to `score_scene` on that candidate alone (tests/eval/test_candidates.py).
+    """
+    candidates = np.asarray(candidates, dtype=np.float64)
+    k = candidates.shape[1]
+    geos = [build_geometry(r, cfg, reach=_reach(r, c.reshape(-1, 3))) for r, c in zip(records, candidates)]
+    proposals = reference_proposals(geos, ref_cfg, dt=cfg.dt, horizon_steps=cfg.horizon_steps)
+    # rows per scene: the K candidates, the human (its rows keep LK/HC as score_scene computes them),
+    # then the reference proposals
+    batch = [np.concatenate([c, human_plan(r)[None], q]) for r, c, q in zip(records, candidates, proposals)]
+    initial = np.concatenate([np.repeat(r.ego_log[CURRENT_INDEX][None], len(b), 0) for r, b in zip(records, batch)])
+    states = control.simulate_plan(initial, np.concatenate(batch))
+    out, start = [], 0
+    for geo, b in zip(geos, batch):
+        st = states[start:start + len(b)]
+        start += len(b)
+        m, _ = _with_ep(row_metrics(geo, st, cfg, scored=k + 1), cfg, first=k + 1)
+        m = {key: v[:k].astype(float) for key, v in m.items()}
+        m["ec"] = np.ones(k)
+        cols = [m[c] for c in CANDIDATE_METRICS] + [epdms_formula(m, cfg), pdms_formula(m, cfg)]
+        out.append(np.stack(cols, -1))
+    return np.stack(out).astype(np.float32) if out else np.zeros((0, k, len(CANDIDATE_COLUMNS)), np.float32)
 
 
 def reference_plans(records: Sequence[SceneRecord], *, config: ScorerConfig | None = None,

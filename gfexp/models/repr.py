@@ -57,6 +57,9 @@ class PlannerOutput:
     candidates: torch.Tensor | None = None  # [B, K, 8, 3] per-anchor trajectories of the last stage
     scores: torch.Tensor | None = None  # [B, K] classification logits of the candidates
     stages: list = field(default_factory=list)  # per-stage (candidates, scores) for the cascade loss
+    # per-candidate logits by name, [B, K] each: the scorer head's sub-scores (nc, dac, ...), its
+    # learned total ('epdms') and imitation score ('imitation')
+    sub_scores: dict = field(default_factory=dict)
     bev_logits: torch.Tensor | None = None  # [B, 7, Hb, Wb] map prediction on the target grid (training only)
     bev_probs: torch.Tensor | None = None  # [B, 7, Hb, Wb] when the head produces probabilities (Gaussian map)
     bev_block_logits: list = field(default_factory=list)  # earlier blocks' maps, first to last (block_decay)

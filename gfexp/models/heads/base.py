@@ -152,6 +152,20 @@ class Head(nn.Module, ABC):
             knobs["anchors"] = anchors
         return cls(spec, **knobs)
 
+    @classmethod
+    def vocabulary_size(cls, params: dict[str, Any]) -> int | None:
+        """How many anchor trajectories the trainer should cluster for this head (None: it takes none).
+        The cascade reads `num_anchors`; a head naming them otherwise overrides this."""
+        return int((params or {}).get("num_anchors", 20)) if cls.uses_anchors else None
+
+    def bind_data(self, datasets, **scorer) -> None:
+        """Trainer hook, called once before training with the train (and val) datasets: a head whose
+        loss needs per-sample targets beyond `Targets` (the scorer head's sub-scores) gets them here."""
+
+    def step_scalars(self) -> dict[str, float]:
+        """Trainer hook: extra per-step figures of the last loss call for the curves (`train/<name>`)."""
+        return {}
+
     @abstractmethod
     def forward(self, repr: SceneRepr) -> PlannerOutput:
         """Plan from the scene representation; `trajectory` is [B, 8, 3] (x, y, heading)."""
