@@ -64,7 +64,7 @@ class ScorerHeadParams(Strict):
         "the vocabulary is the train split's K-means with this k (Hydra-MDP clusters 8192 on navtrain)"))
     sub_scores: tuple[str, ...] = Field(SUB_SCORES, min_length=1, json_schema_extra=cite(
         "gfexp: every EPDMS sub-score one frame defines (EC needs the previous frame); the released code "
-        f"predicts NC, DAC, EP, TTC, C and PDMS (score_module/scorer.py@a6a3c89), Hydra-MDP NC, DAC, EP, TTC, C"))
+        "predicts NC, DAC, EP, TTC, C and PDMS (score_module/scorer.py@a6a3c89), Hydra-MDP NC, DAC, EP, TTC, C"))
     selection: Literal["epdms", "learned"] = Field("epdms", json_schema_extra=cite(
         "Hydra-MDP: the proposal maximising the scorer's formula on the predicted sub-scores; the released "
         f"code picks the highest sigmoid of a learned PDMS logit ({R_MODEL} _compute_trajectory), 'learned'"))
