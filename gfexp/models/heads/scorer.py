@@ -70,7 +70,7 @@ class ScorerHeadParams(Strict):
         f"code picks the highest sigmoid of a learned PDMS logit ({R_MODEL} _compute_trajectory), 'learned'"))
     selection_imitation: float = Field(0.0, ge=0, json_schema_extra=cite(
         "gfexp: weight of log softmax(imitation) added to the selection score; Hydra-MDP weighs it in, the "
-        "released code has no imitation score"))
+        f"released code has no imitation score ({R_MODEL} _compute_trajectory)"))
     dim: int = Field(256, ge=8, json_schema_extra=cite(f"released: tf_d_model 256 with ResNet34 ({R_MODEL} Scorer)"))
     num_heads: int = Field(8, ge=1, json_schema_extra=cite("released: 8 attention heads (gaussianfusion_config.py@1bdbbda)"))
     ffn_dim: int = Field(1024, ge=8, json_schema_extra=cite(
