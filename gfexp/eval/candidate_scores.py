@@ -92,7 +92,7 @@ def vocabulary_scores(dataset, vocabulary: np.ndarray, *, config: ScorerConfig |
 
 
 def _score_vocabulary(dataset, vocabulary, cfg, ref_cfg, chunk: int) -> np.ndarray:
-    from gfexp.eval.pdm import score_candidates
+    from gfexp.eval.pdm import CANDIDATE_COLUMNS, score_candidates
 
     tokens = list(dataset.tokens)
     out = []
@@ -102,7 +102,7 @@ def _score_vocabulary(dataset, vocabulary, cfg, ref_cfg, chunk: int) -> np.ndarr
             cands = np.broadcast_to(vocabulary, (len(records),) + vocabulary.shape)
             out.append(score_candidates(records, cands, cfg, ref_cfg))
             bar.update(len(records))
-    return np.concatenate(out) if out else np.zeros((0,) + vocabulary.shape[:1] + (11,), np.float32)
+    return np.concatenate(out) if out else np.zeros((0, len(vocabulary), len(CANDIDATE_COLUMNS)), np.float32)
 
 
 def _describe(vocabulary, cfg, ref_cfg, scores) -> dict:
@@ -149,13 +149,20 @@ class OnlineScores(ScoreSource):
     """The batch's candidates scored now, on the records `record(token)` gives."""
 
     def __init__(self, record: Callable[[str], object], *, config: ScorerConfig | None = None,
-                 reference: ReferenceConfig | None = None):
+                 reference: ReferenceConfig | None = None, chunk: int = 8):
         self.record, self.cfg, self.ref_cfg = record, config or ScorerConfig(), reference or ReferenceConfig()
+        self.chunk = chunk
 
     def targets(self, tokens, candidates):
-        from gfexp.eval.pdm import score_candidates
+        from gfexp.eval.pdm import CANDIDATE_COLUMNS, score_candidates
 
-        return score_candidates([self.record(t) for t in tokens], np.asarray(candidates), self.cfg, self.ref_cfg)
+        # chunks of 8 scenes: 16 x 64 candidates in one call took 0.80 s, two calls of 8 x 64 0.49 s
+        # (2-core CPU; larger batches fall out of cache, as score_split's chunks)
+        candidates = np.asarray(candidates)
+        parts = [score_candidates([self.record(t) for t in tokens[i:i + self.chunk]],
+                                  candidates[i:i + self.chunk], self.cfg, self.ref_cfg)
+                 for i in range(0, len(tokens), self.chunk)]
+        return np.concatenate(parts) if parts else np.zeros(candidates.shape[:2] + (len(CANDIDATE_COLUMNS),), np.float32)
 
 
 def record_lookup(datasets: Sequence) -> Callable[[str], object]:

@@ -14,6 +14,7 @@ The paper's ablation switches are config values (dotted keys a sweep sets):
 | encoder blocks (App. C)        | `model.fusion.params.num_blocks`                        |
 | cascade planning (Table 4)     | `model.head.name`: cascade, or mlp (TransFuser's)       |
 | cascade stages (App. C)        | `model.head.params.stages`                              |
+| proposals + predicted scores   | `model.head.name`: scorer (released code, Hydra-MDP)     |
 | agent prediction head          | `model.agent_head`                                      |
 | map construction supervision   | `model.map_head` (+ `model.map_params.*` loss weights)  |
 """
@@ -41,7 +42,7 @@ class Planner(nn.Module):
     Args:
         image_backbone, lidar_backbone: multi-scale backbones, run by the fusion backend.
         fusion: the backend producing the `SceneRepr`.
-        head: the planning head (`mlp` or `cascade`).
+        head: the planning head (`mlp`, `cascade` or `scorer`).
         agent_head: optional agent prediction head.
         map_head: optional map head (supervision only; skipped at inference).
     """
@@ -102,8 +103,8 @@ def build_planner(cfg: PlannerConfig, preset: Preset, *, anchors=None) -> Planne
     Args:
         cfg: the `model:` block.
         preset: the data preset (sizes of the inputs and of the map target).
-        anchors: [K, 8, 2] trajectory vocabulary for the cascade head (the train split's K-means
-            anchors); None gives a fixed fan, good for parameter counts and tests only.
+        anchors: [K, 8, 2] trajectory vocabulary for the cascade and scorer heads (the train split's
+            K-means anchors); None gives a fixed fan, good for parameter counts and tests only.
     """
     image = build_backbone(cfg.image_backbone.name, cfg.image_backbone.params, in_chans=3,
                            key="model.image_backbone")
