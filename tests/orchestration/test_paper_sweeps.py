@@ -12,7 +12,7 @@ SWEEPS = sorted((Path(__file__).parents[2] / "sweeps").glob("*.yaml"))
 RUNS = {"smoke": 6, "smoke_postproc": 6, "table4_ablation": 18, "table6_fusion": 9, "appendix_c_gaussians": 9,
         "appendix_c_blocks": 9, "appendix_c_stages": 9, "baselines": 5,
         "learning_small": 33, "table1_pdms": 24, "table2_epdms": 24, "postproc_smooth": 6,
-        "appendix_official": 15, "table3_closed_loop": 24}
+        "appendix_official": 15, "table3_closed_loop": 24, "head_scorer": 12}
 # Rows of ours the paper has no number for (the baseline planners, our nearest to DiffusionDrive)
 # and the paper's rows we do not have (DiffusionDrive: no diffusion head here)
 NOT_IN_PAPER = {"standstill", "constant_velocity", "ego_mlp", "pdm_closed", "expert", "flatten_cascade"}
@@ -50,3 +50,11 @@ def test_the_postproc_sweep_evaluates_the_smoke_runs_without_training_new_ones()
     assert [r.axes["postproc"] for r in post.evaluated[:2]] == ["none", "smooth"]
     assert [None if r.evaluation is None else r.evaluation["postproc"] for r in post.evaluated[:2]] == \
         [None, "smooth"]
+
+
+def test_head_scorer_shares_the_mlp_and_cascade_runs_of_learning_small():
+    heads, learning = (load_sweep(SWEEPS[0].parent / f"{n}.yaml") for n in ("head_scorer", "learning_small"))
+    shared = {r.id for r in learning.runs if r.axes.get("variant") == "gaussian"}
+    assert {r.id for r in heads.runs if r.axes["head"] in ("mlp", "cascade")} == shared
+    scorer = [r.config["model"]["head"]["params"]["proposals"] for r in heads.runs if r.config["model"]["head"]["name"] == "scorer"]
+    assert sorted(set(scorer)) == ["refined", "vocabulary"] and len(scorer) == 6
