@@ -128,6 +128,17 @@ def test_training_binds_targets_and_logs_their_seconds_per_step(dataset, proposa
     names = {r["name"] for r in rows}
     assert {"train/score_nc", "train/imitation", "epoch/score_targets_s"} <= names
     assert ("train/trajectory_reg" in names) == (proposals == "refined")
+    # a checkpoint plans on its own (the vocabulary is a buffer of the weights): the same plans
+    from gfexp.data.contract import collate
+    from gfexp.train import planner_from_checkpoint
+
+    model = planner_from_checkpoint(result.checkpoint)
+    feats, _ = collate([dataset[i] for i in range(3)])
+    with torch.no_grad():
+        plans = model(feats).trajectory
+    assert plans.shape == (3, 8, 3)
+    assert model.head.anchors.shape == (4, 8, 2)  # the train split's K-means with k = num_proposals
     if proposals == "vocabulary":  # the cache of the 4-trajectory K-means vocabulary is on disk
+        assert all(any(torch.equal(p, v) for v in model.head.vocabulary) for p in plans)
         assert any(np.load(p).shape == (len(dataset), 4, len(CANDIDATE_COLUMNS))
                    for p in (dataset.path / "scores").glob("*.npy"))
