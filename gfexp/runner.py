@@ -49,7 +49,7 @@ def train_eval(cfg, run_dir: Path) -> dict[str, float]:
     from gfexp.eval.commands import evaluate
     from gfexp.train import train
 
-    result = train(cfg.model, cfg.train, cfg.data, run_dir)  # resumes from run_dir's checkpoint
+    result = train(cfg.model, cfg.train, cfg.data, run_dir, scorer=cfg.eval)  # resumes from run_dir's checkpoint
     metrics = evaluate(cfg, result.checkpoint, run_dir, split=cfg.eval.split)
     planner = _fresh_planner(cfg)
     return {**metrics, "params_m": sum(p.numel() for p in planner.parameters() if p.requires_grad) / 1e6}

@@ -394,7 +394,7 @@ def _epoch_scalars(means: dict[str, float], samples_per_s: float) -> dict[str, f
 def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | DataConfig, run_dir: str | Path,
           *, resume: bool = True, preset: Preset | None = None, anchors=None,
           device: str | torch.device | None = None, stop_after: int | None = None,
-          val_data: Dataset | None = None) -> TrainResult:
+          val_data: Dataset | None = None, scorer=None) -> TrainResult:
     """Train a Planner; resume from `run_dir/checkpoint.pt` when it exists and `resume` is set.
 
     Args:
@@ -409,6 +409,8 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
             call resumes. Unset: train to `train_cfg.epochs`.
         val_data: scored after every epoch (`val_*` terms in the history and the log); default the
             DataConfig's val split, none for an in-memory dataset.
+        scorer: the experiment's `eval:` block (EvalConfig), whose scorer and reference configs give
+            the targets of a head that learns the scorer's sub-scores (the `scorer` head); default NAVSIM's.
     Raises:
         RunFailure: a non-finite loss (the message names the step).
     """
@@ -425,7 +427,8 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
     anchors_t = resolve_anchors(dataset, anchors, k) if k is not None else None
     seed_everything(train_cfg.seed)
     model = build_planner(model_cfg, preset, anchors=anchors_t).to(device)
-    model.head.bind_data([d for d in (dataset, val_set) if d is not None])  # e.g. the scorer head's targets
+    model.head.bind_data([d for d in (dataset, val_set) if d is not None],  # e.g. the scorer head's targets
+                         **({} if scorer is None else {"config": scorer.scorer, "reference": scorer.reference}))
     steps_per_epoch = math.ceil(len(dataset) / train_cfg.batch_size)
     if train_cfg.max_steps_per_epoch is not None:
         steps_per_epoch = min(steps_per_epoch, train_cfg.max_steps_per_epoch)

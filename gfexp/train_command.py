@@ -42,7 +42,8 @@ def main(args: argparse.Namespace) -> int:
     write_run_config(out, cfg, resume=not args.no_resume)
     from gfexp.train import train  # torch: only once the config is known to be good
 
-    result = train(cfg.model, cfg.train, cfg.data, out, resume=not args.no_resume, device=args.device)
+    result = train(cfg.model, cfg.train, cfg.data, out, resume=not args.no_resume, device=args.device,
+                   scorer=cfg.eval)
     print(f"trained {result.epochs_done} epochs ({result.steps} steps), final loss "
           f"{result.final_loss:.4f}; checkpoint {result.checkpoint}; config {out / CONFIG}")
     return 0

@@ -120,7 +120,10 @@ def test_training_binds_targets_and_logs_their_seconds_per_step(dataset, proposa
 
     cfg = TrainConfig(epochs=1, batch_size=3, lr=1e-3, warmup_epochs=0, trackers=["csv"])
     torch.manual_seed(0)
-    result = train(scorer_model(proposals), cfg, dataset, tmp_path / "run", device="cpu")
+    from gfexp.eval.config import EvalConfig
+
+    ev = EvalConfig(scorer=ScorerConfig(lk_max_steps=25))  # the experiment's scorer gives the targets
+    result = train(scorer_model(proposals), cfg, dataset, tmp_path / "run", device="cpu", scorer=ev)
     assert result.steps == 2 and math.isfinite(result.final_loss)
     rows = list(csv.DictReader(open(tmp_path / "run" / "scalars.csv")))
     seconds = [float(r["value"]) for r in rows if r["name"] == "train/score_targets_s"]
@@ -138,7 +141,7 @@ def test_training_binds_targets_and_logs_their_seconds_per_step(dataset, proposa
         plans = model(feats).trajectory
     assert plans.shape == (3, 8, 3)
     assert model.head.anchors.shape == (4, 8, 2)  # the train split's K-means with k = num_proposals
-    if proposals == "vocabulary":  # the cache of the 4-trajectory K-means vocabulary is on disk
+    if proposals == "vocabulary":  # the cache of the 4-trajectory K-means vocabulary, under that scorer
         assert all(any(torch.equal(p, v) for v in model.head.vocabulary) for p in plans)
-        assert any(np.load(p).shape == (len(dataset), 4, len(CANDIDATE_COLUMNS))
-                   for p in (dataset.path / "scores").glob("*.npy"))
+        key = cs.cache_key(model.head.vocabulary.numpy(), dataset.tokens, ev.scorer, ev.reference)
+        assert np.load(dataset.path / "scores" / f"{key}.npy").shape == (len(dataset), 4, len(CANDIDATE_COLUMNS))
