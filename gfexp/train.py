@@ -227,14 +227,14 @@ def resolve_data(data: Dataset | DataConfig, preset: Preset | None) -> tuple[Dat
     return data, preset
 
 
-def resolve_anchors(dataset: Dataset, anchors, k: int) -> torch.Tensor:
+def resolve_anchors(dataset: Dataset, anchors, k: int, *, key: str = "model.head.params.num_anchors") -> torch.Tensor:
     """The cascade anchors [k, 8, 2]: given, else the train split's stored K-means anchors
     (`gfexp.data.anchors`), else K-means of an in-memory dataset's trajectories."""
     if anchors is not None:
         return torch.as_tensor(np.asarray(anchors), dtype=torch.float32)
     if len(dataset) < k:
         raise UserError(f"the train split has {len(dataset)} samples, fewer than the anchors to cluster",
-                        key="model.head.params.num_anchors", value=k, allowed=f"1..{len(dataset)}")
+                        key=key, value=k, allowed=f"1..{len(dataset)}")
     from gfexp.data.anchors import kmeans_anchors, load_anchors
     from gfexp.data.dataset import SampleDataset
 
@@ -423,8 +423,10 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
         raise UserError("the training split is empty", key="data.train_scenes")
     from gfexp.registry import HEAD
 
-    k = HEAD.get(model_cfg.head.name, key="model.head.name").vocabulary_size(model_cfg.head.params)
-    anchors_t = resolve_anchors(dataset, anchors, k) if k is not None else None
+    head_cls = HEAD.get(model_cfg.head.name, key="model.head.name")
+    k = head_cls.vocabulary_size(model_cfg.head.params)
+    anchors_t = None if k is None else resolve_anchors(dataset, anchors, k,
+                                                        key=f"model.head.params.{head_cls.vocabulary_key}")
     seed_everything(train_cfg.seed)
     model = build_planner(model_cfg, preset, anchors=anchors_t).to(device)
     model.head.bind_data([d for d in (dataset, val_set) if d is not None],  # e.g. the scorer head's targets

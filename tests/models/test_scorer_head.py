@@ -154,6 +154,16 @@ def test_trainer_clusters_num_proposals_anchors():
     assert HEAD.get("cascade").vocabulary_size({}) == 20 and HEAD.get("mlp").vocabulary_size({}) is None
 
 
+def test_too_few_samples_for_the_vocabulary_names_num_proposals(tmp_path):
+    from gfexp.train import train
+    from gfexp.train_config import TrainConfig
+    from tests.eval.test_candidate_scores import scorer_model
+
+    data = [random_sample(TINY, seed=i) for i in range(3)]
+    with pytest.raises(UserError, match="model.head.params.num_proposals"):
+        train(scorer_model("vocabulary"), TrainConfig(epochs=1), data, tmp_path, preset=TINY, device="cpu")
+
+
 def test_plugins_params_lists_every_field_with_its_source(capsys):
     assert cli(["plugins", "--params", "scorer"]) == 0
     lines = capsys.readouterr().out.splitlines()

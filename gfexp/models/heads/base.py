@@ -130,6 +130,7 @@ class Head(nn.Module, ABC):
 
     Params: ClassVar[type[Strict]]
     uses_anchors: ClassVar[bool] = False
+    vocabulary_key: ClassVar[str] = "num_anchors"  # the param that sets `vocabulary_size` (errors name it)
 
     def __init__(self, spec: ReprSpec):
         super().__init__()
@@ -156,7 +157,7 @@ class Head(nn.Module, ABC):
     def vocabulary_size(cls, params: dict[str, Any]) -> int | None:
         """How many anchor trajectories the trainer should cluster for this head (None: it takes none).
         The cascade reads `num_anchors`; a head naming them otherwise overrides this."""
-        return int((params or {}).get("num_anchors", 20)) if cls.uses_anchors else None
+        return int((params or {}).get(cls.vocabulary_key, 20)) if cls.uses_anchors else None
 
     def bind_data(self, datasets, **scorer) -> None:
         """Trainer hook, called once before training with the train (and val) datasets: a head whose

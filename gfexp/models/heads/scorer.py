@@ -122,6 +122,7 @@ class ScorerHead(Head):
 
     Params = ScorerHeadParams
     uses_anchors = True
+    vocabulary_key = "num_proposals"
 
     def __init__(self, spec: ReprSpec, *, anchors: torch.Tensor | None = None, **knobs):
         super().__init__(spec)
