@@ -209,8 +209,8 @@ class ScorerHead(Head):
             raise UserError("the scorer head scores its proposals on scene records: train on a dataset folder "
                             "(data: block), not an in-memory dataset", key="model.head.name", value="scorer")
         if self.reg is None:
-            tables = [(d.tokens, vocabulary_scores(d, self.vocabulary.numpy(), config=config, reference=reference))
-                      for d in folders]
+            vocab = self.vocabulary.cpu().numpy()  # the trainer binds after moving the model to its device
+            tables = [(d.tokens, vocabulary_scores(d, vocab, config=config, reference=reference)) for d in folders]
             self.score_source = OfflineScores(tables)
         else:
             self.score_source = OnlineScores(record_lookup(folders), config=config, reference=reference)
