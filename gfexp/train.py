@@ -227,14 +227,14 @@ def resolve_data(data: Dataset | DataConfig, preset: Preset | None) -> tuple[Dat
     return data, preset
 
 
-def resolve_anchors(dataset: Dataset, anchors, k: int) -> torch.Tensor:
+def resolve_anchors(dataset: Dataset, anchors, k: int, *, key: str = "model.head.params.num_anchors") -> torch.Tensor:
     """The cascade anchors [k, 8, 2]: given, else the train split's stored K-means anchors
     (`gfexp.data.anchors`), else K-means of an in-memory dataset's trajectories."""
     if anchors is not None:
         return torch.as_tensor(np.asarray(anchors), dtype=torch.float32)
     if len(dataset) < k:
         raise UserError(f"the train split has {len(dataset)} samples, fewer than the anchors to cluster",
-                        key="model.head.params.num_anchors", value=k, allowed=f"1..{len(dataset)}")
+                        key=key, value=k, allowed=f"1..{len(dataset)}")
     from gfexp.data.anchors import kmeans_anchors, load_anchors
     from gfexp.data.dataset import SampleDataset
 
@@ -340,7 +340,8 @@ def _train_step(loop: _Loop, feats, targs, cfg: TrainConfig, device: torch.devic
     lr = loop.schedule.lr_at(loop.schedule.step_count)  # the rate this update used (lr_mult 1)
     loop.schedule.step()
     loop.step += 1
-    return {**{k: float(v.detach()) for k, v in losses.items()}, "lr": lr, "grad_norm": grad_norm}
+    return {**{k: float(v.detach()) for k, v in losses.items()}, **loop.model.head.step_scalars(),
+            "lr": lr, "grad_norm": grad_norm}
 
 
 def _grad_norm(model: torch.nn.Module, clip: float | None) -> float:
@@ -393,7 +394,7 @@ def _epoch_scalars(means: dict[str, float], samples_per_s: float) -> dict[str, f
 def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | DataConfig, run_dir: str | Path,
           *, resume: bool = True, preset: Preset | None = None, anchors=None,
           device: str | torch.device | None = None, stop_after: int | None = None,
-          val_data: Dataset | None = None) -> TrainResult:
+          val_data: Dataset | None = None, scorer=None) -> TrainResult:
     """Train a Planner; resume from `run_dir/checkpoint.pt` when it exists and `resume` is set.
 
     Args:
@@ -408,6 +409,8 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
             call resumes. Unset: train to `train_cfg.epochs`.
         val_data: scored after every epoch (`val_*` terms in the history and the log); default the
             DataConfig's val split, none for an in-memory dataset.
+        scorer: the experiment's `eval:` block (EvalConfig), whose scorer and reference configs give
+            the targets of a head that learns the scorer's sub-scores (the `scorer` head); default NAVSIM's.
     Raises:
         RunFailure: a non-finite loss (the message names the step).
     """
@@ -418,10 +421,16 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
     val_set = resolve_val(data, val_data)
     if len(dataset) == 0:
         raise UserError("the training split is empty", key="data.train_scenes")
-    k = model_cfg.head.params.get("num_anchors", 20)
-    anchors_t = resolve_anchors(dataset, anchors, k) if model_cfg.head.name == "cascade" else None
+    from gfexp.registry import HEAD
+
+    head_cls = HEAD.get(model_cfg.head.name, key="model.head.name")
+    k = head_cls.vocabulary_size(model_cfg.head.params)
+    anchors_t = None if k is None else resolve_anchors(dataset, anchors, k,
+                                                        key=f"model.head.params.{head_cls.vocabulary_key}")
     seed_everything(train_cfg.seed)
     model = build_planner(model_cfg, preset, anchors=anchors_t).to(device)
+    model.head.bind_data([d for d in (dataset, val_set) if d is not None],  # e.g. the scorer head's targets
+                         **({} if scorer is None else {"config": scorer.scorer, "reference": scorer.reference}))
     steps_per_epoch = math.ceil(len(dataset) / train_cfg.batch_size)
     if train_cfg.max_steps_per_epoch is not None:
         steps_per_epoch = min(steps_per_epoch, train_cfg.max_steps_per_epoch)

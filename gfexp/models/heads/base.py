@@ -130,6 +130,7 @@ class Head(nn.Module, ABC):
 
     Params: ClassVar[type[Strict]]
     uses_anchors: ClassVar[bool] = False
+    vocabulary_key: ClassVar[str] = "num_anchors"  # the param that sets `vocabulary_size` (errors name it)
 
     def __init__(self, spec: ReprSpec):
         super().__init__()
@@ -151,6 +152,20 @@ class Head(nn.Module, ABC):
         if cls.uses_anchors:
             knobs["anchors"] = anchors
         return cls(spec, **knobs)
+
+    @classmethod
+    def vocabulary_size(cls, params: dict[str, Any]) -> int | None:
+        """How many anchor trajectories the trainer should cluster for this head (None: it takes none).
+        The cascade reads `num_anchors`; a head naming them otherwise overrides this."""
+        return int((params or {}).get(cls.vocabulary_key, 20)) if cls.uses_anchors else None
+
+    def bind_data(self, datasets, **scorer) -> None:
+        """Trainer hook, called once before training with the train (and val) datasets: a head whose
+        loss needs per-sample targets beyond `Targets` (the scorer head's sub-scores) gets them here."""
+
+    def step_scalars(self) -> dict[str, float]:
+        """Trainer hook: extra per-step figures of the last loss call for the curves (`train/<name>`)."""
+        return {}
 
     @abstractmethod
     def forward(self, repr: SceneRepr) -> PlannerOutput:
