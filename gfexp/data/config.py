@@ -24,4 +24,5 @@ class DataConfig(Strict):
     # Scenes a trivial planner already solves are dropped at generation time (gfexp.data.filter):
     # `none`, `navsim` or {name: navsim, max_score: ...}; unset = the preset's default_filter.
     filter: SceneFilter | None = None
+    navsim: dict = {}  # the navsim source's block (gfexp.data.sources.navsim.source.NavsimConfig)
     num_workers: int = Field(0, ge=0, le=MAX_WORKERS)  # loader processes; does not change results

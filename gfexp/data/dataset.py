@@ -120,9 +120,14 @@ class SampleDataset(Dataset):
         data = self._bytes(rel)
         expected = self._files.get(rel)
         if expected is not None and hashlib.sha256(data).hexdigest() != expected[0]:
-            from gfexp.data.synthetic import repair_scene
+            if self.manifest.get("source") == "navsim":  # converted, not generated: convert it again
+                from gfexp.data.sources.navsim.source import repair_token
 
-            repair_scene(self.path, self.manifest, self.manifest["token_scene"][Path(rel).stem])
+                repair_token(self.path, self.manifest, Path(rel).stem)
+            else:
+                from gfexp.data.synthetic import repair_scene
+
+                repair_scene(self.path, self.manifest, self.manifest["token_scene"][Path(rel).stem])
             data = self._bytes(rel)
         if not zipfile.is_zipfile(io.BytesIO(data)):
             raise UserError("damaged dataset file (not an .npz archive); delete the dataset folder to "
