@@ -1,4 +1,4 @@
-"""`gfexp data generate|show|anchors|demo`."""
+"""`gfexp data generate|show|anchors|demo|navsim`."""
 
 from __future__ import annotations
 
@@ -40,10 +40,81 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="anchors file to write, or a folder for PATH/anchors.npy "
                           "(default: the dataset's anchors.npy, the one training uses)")
 
+    _navsim_arguments(sub)
+
     demo = sub.add_parser("demo", help="generate a tiny dataset, compute anchors, draw its first sample")
     demo.add_argument("--scenes", type=int, default=16)
     demo.add_argument("--out", default=DEFAULT_ROOT)
     demo.add_argument("-o", "--output", default="results/demo_sample.png")
+
+
+NAVSIM_HELP = """\
+Convert NAVSIM scenes (OpenScene logs, sensor blobs, nuPlan maps) into a gfexp dataset folder that
+training, evaluation and the scorer read like a synthetic one (docs/navsim.md). Needs the navsim
+extra: pip install 'gfexp[navsim]'. Nothing is downloaded here.
+
+How to fetch: NAVSIM's own scripts in its repository's download/ folder (docs/install.md there):
+  cd download && ./download_maps && ./download_test      # maps; navtest's logs and sensor blobs
+  ./download_navtrain (or ./download_trainval), ./download_mini for the other splits
+and move them into OPENSCENE_DATA_ROOT as that guide shows. gfexp downloads nothing.
+
+Expected folders (OPENSCENE_DATA_ROOT = <dataset>, NUPLAN_MAPS_ROOT = <dataset>/maps):
+  <logs>/<data_split>/<log>.pkl                         OpenScene log pickles   (navsim_logs/)
+  <sensor_blobs>/<data_split>/<log>/CAM_L0|CAM_F0|CAM_R0/<token>.jpg             (sensor_blobs/)
+  <sensor_blobs>/<data_split>/<log>/MergedPointCloud/<token>.pcd
+  <maps>/nuplan-maps-v1.0.json                          nuPlan maps v1.0        (maps/)
+  <maps>/<location>/<version>/map.gpkg
+  <scene_filter>.yaml   navsim/planning/script/config/common/train_test_split/scene_filter/navtest.yaml ...
+  [<trusted_cache>/<log>/<token>/transfuser_feature.gz, transfuser_target.gz]  NAVSIM's training cache
+
+data_split is the folder name NAVSIM uses (test for navtest, trainval for navtrain, mini, ...).
+In an experiment config the same is the data.navsim block (data.source: navsim)."""
+
+
+def _navsim_arguments(sub) -> None:
+    nav = sub.add_parser("navsim", help="convert NAVSIM scenes into a gfexp dataset (needs gfexp[navsim])",
+                         description=NAVSIM_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    nsub = nav.add_subparsers(dest="navsim_action", required=True)
+    conv = nsub.add_parser("convert", help="convert the scenes of a scene filter (reused if converted before)",
+                           description=NAVSIM_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    conv.add_argument("--logs", required=True, help="navsim_logs folder (holds <data_split>/<log>.pkl)")
+    conv.add_argument("--sensor-blobs", required=True, help="sensor_blobs folder (holds <data_split>/<log>/...)")
+    conv.add_argument("--maps", required=True, help="nuPlan maps folder (holds nuplan-maps-v1.0.json)")
+    conv.add_argument("--scene-filter", required=True, help="a NAVSIM SceneFilter YAML (navtest.yaml, ...)")
+    conv.add_argument("--data-split", default="test", help="folder under logs/ and sensor_blobs/ (default test)")
+    conv.add_argument("--split", default="test", help="gfexp split to write: train | val | test")
+    conv.add_argument("--preset", default="paper", help="tiny | small | paper (default paper, NAVSIM's sizes)")
+    conv.add_argument("--out", default=DEFAULT_ROOT, help="root folder of datasets")
+    conv.add_argument("--trusted-cache", default=None,
+                      help="NAVSIM TransFuser cache to take features from (torch pickles: only files you trust)")
+    conv.add_argument("--max-missing-fraction", type=float, default=0.01)
+    conv.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    fix = nsub.add_parser("fixture", help="write a few scenes of gfexp's world in NAVSIM's on-disk formats")
+    fix.add_argument("out", help="folder to write navsim_logs/, sensor_blobs/, maps/, scene_filter/, cache/ into")
+    fix.add_argument("--scenes", type=int, default=2, help="episodes (logs), two scenes each")
+    fix.add_argument("--seed", type=int, default=0)
+    fix.add_argument("--preset", default="tiny", help="render size of the world's cameras")
+
+
+def _navsim(args) -> None:
+    if args.navsim_action == "fixture":
+        from gfexp.data.sources.navsim.source import require_extra
+
+        require_extra()
+        from gfexp.data.sources.navsim.fixtures import write_fixture
+
+        fx = write_fixture(args.out, scenes=args.scenes, seed=args.seed, preset=args.preset)
+        print(f"{fx.root}: {len(fx.records)} scenes; scene filter {fx.scene_filter}")
+        return
+    from gfexp.data.config import DataConfig
+    from gfexp.data.sources.navsim.source import NavsimSource
+
+    block = {"logs": args.logs, "sensor_blobs": args.sensor_blobs, "maps": args.maps,
+             "splits": {args.split: {"data_split": args.data_split, "scene_filter": args.scene_filter}},
+             "trusted_cache": args.trusted_cache, "max_missing_fraction": args.max_missing_fraction,
+             "jobs": args.jobs}
+    cfg = _validated(DataConfig, source="navsim", preset=args.preset, root=args.out, navsim=block)
+    print(NavsimSource().ensure(cfg, args.split))
 
 
 def parse_mix(text: str) -> dict[str, float]:
@@ -113,6 +184,8 @@ def main(args: argparse.Namespace) -> int:
         _show(args.token, args.data, args.output)
     elif args.action == "anchors":
         _anchors(args)
+    elif args.action == "navsim":
+        _navsim(args)
     elif args.action == "demo":
         args.preset, args.split, args.seed, args.samples_per_scene, args.mix, args.jobs = "tiny", "train", 0, 2, "", None
         folder = _generate(args)

@@ -18,10 +18,12 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from gfexp.data.records import SceneRecord
+if TYPE_CHECKING:  # records import torch (via the contract); `--help` of the data commands must not
+    from gfexp.data.records import SceneRecord
 
 SPLITS = ("train", "val", "test")
 

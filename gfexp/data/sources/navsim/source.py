@@ -44,7 +44,7 @@ from gfexp.errors import UserError
 from gfexp.registry import DATASET
 
 EXPECTED_TREE = """\
-expected folders (NAVSIM's download scripts lay them out like this):
+expected folders (NAVSIM's download scripts, download/download_*.sh in its repository, lay them out so):
   <logs>/<data_split>/<log>.pkl                       OpenScene log pickles (navsim_logs/)
   <sensor_blobs>/<data_split>/<log>/CAM_L0|CAM_F0|CAM_R0/<token>.jpg
   <sensor_blobs>/<data_split>/<log>/MergedPointCloud/<token>.pcd
@@ -94,8 +94,8 @@ def navsim_config(cfg, *, file: str | None = None) -> NavsimConfig:
 
     block = getattr(cfg, "navsim", None) or {}
     if not block:
-        raise UserError("data.source navsim needs a data.navsim block (logs, sensor_blobs, maps, splits)\n"
-                        + EXPECTED_TREE, file=file, key="data.navsim")
+        raise UserError("data.source navsim needs a data.navsim block (logs, sensor_blobs, maps, splits)",
+                        file=file, key="data.navsim", details=EXPECTED_TREE)
     try:
         return NavsimConfig.model_validate(block)
     except ValidationError as exc:
@@ -113,7 +113,7 @@ def check_roots(nc: NavsimConfig, split: str | None = None, *, file: str | None 
         named.append(("trusted_cache", nc.trusted_cache))
     for key, path in named:
         if not Path(path).exists():
-            raise UserError(f"not found: {path}\n{EXPECTED_TREE}", file=file, key=f"data.navsim.{key}", value=path)
+            raise UserError("not found", file=file, key=f"data.navsim.{key}", value=path, details=EXPECTED_TREE)
 
 
 @DATASET.register("navsim")
@@ -206,8 +206,8 @@ def convert(nc: NavsimConfig, preset: str, split: str, root: str | Path, *, quie
     spec = load_scene_filter(nc.splits[split].scene_filter)
     logs = log_files(nc, split, spec)
     if not logs:
-        raise UserError(f"no log pickles of the scene filter under {Path(nc.logs) / nc.splits[split].data_split}\n"
-                        + EXPECTED_TREE, key=f"data.navsim.splits.{split}.data_split")
+        raise UserError(f"no log pickles of the scene filter under {Path(nc.logs) / nc.splits[split].data_split}",
+                        key=f"data.navsim.splits.{split}.data_split", details=EXPECTED_TREE)
     job_cfg = json.dumps({"navsim": nc.model_dump(), "preset": preset, "split": split})
     todo = [i for i, f in enumerate(logs) if _read_marker(folder, f.stem) is None]
     bar = progress(total=len(logs), desc=f"navsim {folder.name}", stream=io.StringIO() if quiet else None)
