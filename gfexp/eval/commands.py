@@ -76,7 +76,7 @@ def evaluate(exp_cfg, checkpoint_path, out_dir, *, split: str | None = None, pos
     import torch
 
     from gfexp.data.dataset import SampleDataset
-    from gfexp.data.synthetic import ensure_dataset
+    from gfexp.data.sources.base import ensure_split as ensure_dataset  # every source, not only the world
     from gfexp.postproc.base import build_postproc
 
     cfg = effective_config(exp_cfg, split=split, postproc=postproc, human_filter=human_filter)

@@ -171,7 +171,7 @@ def evaluate_planner(exp_cfg, out_dir, *, planner: Component | None = None, spli
         The flat metrics written to `out_dir/metrics.json` (plus `params_m`), as `evaluate`.
     """
     from gfexp.data.dataset import SampleDataset
-    from gfexp.data.synthetic import ensure_dataset
+    from gfexp.data.sources.base import ensure_split as ensure_dataset  # every source, not only the world
     from gfexp.eval import records
     from gfexp.eval.commands import _resolved, effective_config, score_plans
     from gfexp.postproc.base import build_postproc
@@ -213,9 +213,15 @@ def default_out_dir(exp_cfg, spec: Component, split: str, root: str = "results/b
     import json
     from pathlib import Path
 
-    from gfexp.data.synthetic import GeneratorConfig, dataset_id
+    if exp_cfg.data.source == "synthetic":
+        from gfexp.data.synthetic import GeneratorConfig, dataset_id
 
-    name = f"{spec.name}-{split}-{dataset_id(GeneratorConfig.from_data_config(exp_cfg.data, split))}"
+        data_id = dataset_id(GeneratorConfig.from_data_config(exp_cfg.data, split))
+    else:  # another source's folder name ends in its content hash
+        from gfexp.data.sources.base import ensure_split
+
+        data_id = ensure_split(exp_cfg.data, split).name.rsplit("-", 1)[-1]
+    name = f"{spec.name}-{split}-{data_id}"
     if spec.params:
         name += "-" + hashlib.sha256(json.dumps(spec.params, sort_keys=True).encode()).hexdigest()[:8]
     return Path(root) / name

@@ -172,3 +172,20 @@ def test_trusted_cache_gives_navsims_own_features(world, tmp_path):
     with pytest.raises(UserError, match="paper"):
         bad = _cfg(fx, tmp_path / "d3", preset="tiny", trusted_cache=str(fx.cache))
         source_of(bad).check(bad)
+
+
+def test_gfexp_eval_scores_navsim_scenes(world, tmp_path, capsys):
+    import yaml
+
+    from gfexp.cli import main
+
+    fx, cfg, ds = world
+    path = tmp_path / "navsim.yaml"
+    path.write_text(yaml.safe_dump({"data": cfg.model_dump(mode="json", exclude_defaults=True)}))
+    assert main(["eval", "--planner", "expert", "--config", str(path), "--out", str(tmp_path / "ev"), "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    from gfexp.eval.pdm import aggregate, human_plan, score_split
+
+    want = aggregate(score_split([fx.records[t] for t in ds.tokens], [human_plan(fx.records[t]) for t in ds.tokens]))
+    assert metrics["scenes"] == len(ds.tokens)
+    assert metrics["epdms"] == pytest.approx(want["epdms"], abs=1e-6)
