@@ -23,6 +23,7 @@ DISK_FULL = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
 
 COMMANDS = {
     "data": ("gfexp.data.commands", "generate datasets, show samples, compute anchors"),
+    "navsim": ("gfexp.integrations.navsim_commands", "NAVSIM predictions and submission pickles"),
     "train": ("gfexp.train_command", "train one config"),
     "eval": ("gfexp.eval.commands", "evaluate a run or checkpoint"),
     "diagnose": ("gfexp.eval.diagnose_command", "why a run scores what it does: anchor choice, map vs prior, baselines"),
