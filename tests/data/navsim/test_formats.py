@@ -104,3 +104,21 @@ def test_quaternion_yaw_round_trip():
     np.testing.assert_allclose(r[:2, :2], [[np.cos(0.7), -np.sin(0.7)], [np.sin(0.7), np.cos(0.7)]], atol=1e-12)
 
 
+
+
+def test_transfusers_stitched_view_crops_and_stitches():
+    from gfexp.data.sources.navsim.features import transfuser_camera
+
+    views = []
+    for k in range(3):
+        img = np.zeros((1080, 1920, 3), np.uint8)
+        img[28:-28, 416:-416, k] = 255  # what TransFuser keeps of l0 / r0, in the view's own channel
+        if k == 1:
+            img[28:-28, :, 1] = 255  # f0 keeps the full width
+        img[:28] = img[-28:] = 128  # cropped rows
+        views.append(img)
+    out = transfuser_camera(*views)
+    assert out.shape == (3, 256, 1024) and out.dtype == np.float32 and out.max() <= 1.0
+    # 1088 + 1920 + 1088 columns -> 272 + 480 + 272; each part in its own channel, no cropped rows
+    assert out[0, :, 5:267].min() == 1.0 and out[1, :, 277:747].min() == 1.0 and out[2, :, 757:1019].min() == 1.0
+    assert out[0, :, 280:].max() == 0.0 and out[2, :, :740].max() == 0.0
