@@ -127,6 +127,28 @@ def test_the_folder_is_content_addressed_and_reused(world, tmp_path):
     from gfexp.data.sources.navsim.source import dataset_folder
 
     assert dataset_folder(nc2, "tiny", "test", cfg.root)[0] != ds.path
+    assert dataset_folder(nc.model_copy(update={"jobs": 2}), "tiny", "test", cfg.root)[0] == ds.path
+    assert dataset_folder(nc, "paper", "test", cfg.root)[0] != ds.path
+
+
+def test_parallel_conversion_gives_the_same_files(world, tmp_path):
+    fx, cfg, ds = world
+    par = _cfg(fx, tmp_path / "par", jobs=2)
+    folder = source_of(par).ensure(par, "test")
+    a, b = (json.loads((f / MANIFEST).read_text()) for f in (folder, ds.path))
+    assert a["tokens"] == b["tokens"]
+    assert {k: v[0] for k, v in a["files"].items() if k.startswith("samples/")} == \
+        {k: v[0] for k, v in b["files"].items() if k.startswith("samples/")}
+
+
+def test_a_bad_navsim_block_names_its_key():
+    from gfexp.config import load_experiment
+
+    block = {"logs": "l", "sensor_blobs": "s", "maps": "m", "splits": {}}
+    with pytest.raises(UserError, match="data.navsim.logz.*did you mean 'logs'"):
+        load_experiment({"data": {"source": "navsim", "navsim": {**block, "logz": 1}}})
+    with pytest.raises(UserError, match="data.navsim.max_missing_fraction"):
+        load_experiment({"data": {"source": "navsim", "navsim": {**block, "max_missing_fraction": 2}}})
 
 
 def test_a_damaged_sample_is_converted_again(world, tmp_path):
