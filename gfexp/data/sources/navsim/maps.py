@@ -251,9 +251,10 @@ def _speed(value) -> float:
 
 
 @lru_cache(maxsize=4)
-def load_map(maps_root: str, location: str, origin: tuple[float, float]) -> NuplanMap:
+def load_map(maps_root: str, location: str) -> NuplanMap:
+    """The whole map of a location in its UTM frame, read once per process (scenes crop it)."""
     path = map_file(maps_root, location)
-    return build_map(read_layers(path, origin), origin, source=str(path))
+    return build_map(read_layers(path), source=str(path))
 
 
 # ---- writing (fixtures) --------------------------------------------------------------------------

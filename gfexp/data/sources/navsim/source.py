@@ -288,7 +288,8 @@ def convert_log(job: tuple, only: set[str] | None = None) -> list[str]:
         if only is None:
             write_json(_marker_path(folder, Path(log_path).stem), {"tokens": [], "files": {}, "missing": {}, "sensors": {}})
         return []
-    nmap = load_map(nc.maps, str(frames[0]["map_location"]), scene_origin(frames[0]))
+    nmap = load_map(nc.maps, str(frames[0]["map_location"]))
+    origin = scene_origin(frames[0])  # one per log: the log's records share a frame
     index = {str(f["token"]): i for i, f in enumerate(frames)}
     scene_tokens = {t for _, t in scenes}
     tokens, files, missing, sensors = [], {}, {}, {}
@@ -305,9 +306,9 @@ def convert_log(job: tuple, only: set[str] | None = None) -> list[str]:
         if lacking:
             missing[token] = lacking
             continue
-        center = np.asarray(current["ego2global_translation"], dtype=np.float64)[:2] - np.asarray(nmap.origin)
-        record = build_record(window, crop_map(nmap, center, nc.map_radius_m), num_history=spec.num_history_frames,
-                              prev_token=prev)
+        center = np.asarray(current["ego2global_translation"], dtype=np.float64)[:2]
+        record = build_record(window, crop_map(nmap, center, nc.map_radius_m, origin),
+                              num_history=spec.num_history_frames, prev_token=prev)
         images = {v: read_jpeg(paths[v]) for v in VIEW_CHANNEL}
         points = read_pcd(paths["lidar"].read_bytes(), source=str(paths["lidar"]))
         feats = F.features(current, images, points, preset)
@@ -336,9 +337,10 @@ def convert_log(job: tuple, only: set[str] | None = None) -> list[str]:
     return tokens
 
 
-def crop_map(nmap, center: np.ndarray, radius: float):
-    """The map within `radius` (a square) of `center`: lanes whose centreline crosses the square, links
-    to dropped lanes removed, polygons clipped, lights kept with the lanes they govern."""
+def crop_map(nmap, center: np.ndarray, radius: float, origin=(0.0, 0.0)):
+    """The map within `radius` (a square) of `center`: lanes whose centreline crosses the square,
+    links to dropped lanes removed, polygons clipped, lights kept with the lanes they govern; then
+    moved by -origin (the record's frame)."""
     import shapely
 
     from gfexp.data.records import MapRecord
@@ -350,24 +352,30 @@ def crop_map(nmap, center: np.ndarray, radius: float):
     lines = [shapely.LineString(m.lanes[i].centerline) for i in ids]
     hit = shapely.intersects(lines, shapely.box(x0, y0, x1, y1)) if ids else []
     keep = {lid for lid, ok in zip(ids, hit) if ok}
+    shift = np.asarray(origin, dtype=np.float64)
     lanes = {}
     for lid in sorted(keep):
         ln = m.lanes[lid]
         lanes[lid] = dataclasses.replace(
-            ln, successors=tuple(s for s in ln.successors if s in keep),
+            ln, centerline=ln.centerline - shift, successors=tuple(s for s in ln.successors if s in keep),
             predecessors=tuple(p for p in ln.predecessors if p in keep),
             left=ln.left if ln.left in keep else None, right=ln.right if ln.right in keep else None)
 
+    def moved(g):
+        return shapely.transform(g, lambda xy: xy - shift)
+
     def clip(geoms):
         out = [shapely.clip_by_rect(g, x0, y0, x1, y1) for g in geoms]
-        return [g for g in out if not g.is_empty]
+        return [moved(g) for g in out if not g.is_empty]
 
-    lights = [dataclasses.replace(lt, lane_ids=tuple(i for i in lt.lane_ids if i in keep)) for lt in m.lights]
+    lights = [dataclasses.replace(lt, stop_line=lt.stop_line - shift,
+                                  lane_ids=tuple(i for i in lt.lane_ids if i in keep)) for lt in m.lights]
     lights = [lt for lt in lights if lt.lane_ids]
-    record = MapRecord(lanes=lanes, drivable=shapely.clip_by_rect(m.drivable, x0, y0, x1, y1),
+    record = MapRecord(lanes=lanes, drivable=moved(shapely.clip_by_rect(m.drivable, x0, y0, x1, y1)),
                        walkways=clip(m.walkways), crosswalks=clip(m.crosswalks),
                        intersections=clip(m.intersections), lights=lights)
-    return dataclasses.replace(nmap, record=record, roadblock={k: v for k, v in nmap.roadblock.items() if k in keep})
+    return dataclasses.replace(nmap, record=record, roadblock={k: v for k, v in nmap.roadblock.items() if k in keep},
+                               origin=tuple(float(v) for v in shift))
 
 
 def repair_token(folder: Path, manifest: dict, token: str) -> None:
