@@ -25,6 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="what the split is, recorded in the file: navtest (one stage) | navhard (two stages)")
     pred.add_argument("--postproc", default=None, help="registered post-processor applied first")
     pred.add_argument("--device", default=None, help="cpu, cuda (default: cuda if available)")
+    pred.add_argument("--synthetic-scenes", default=None,
+                      help="navhard's second stage: the synthetic_scene_pickles folder (navhard_two_stage/)")
+    pred.add_argument("--synthetic-sensor-blobs", default=None,
+                      help="the sensor_blobs folder of those synthetic scenes")
     pred.add_argument("--out", default="predictions.json", help="predictions file to write")
     exp = sub.add_parser("export", help="write a NAVSIM submission pickle from a predictions file")
     exp.add_argument("predictions", help="a `gfexp navsim predict` file")
@@ -54,6 +58,8 @@ def predict_command(args) -> Path:
 
     if (args.target is None) == (args.planner is None):
         raise UserError("give a run (RUN_OR_CHECKPOINT) or --planner, one of them", key="--planner")
+    import torch
+
     if args.planner is not None:
         from gfexp.eval.commands import planner_config
         from gfexp.eval.planners import build_planner, plan_split, planner_block, planner_class
@@ -70,9 +76,14 @@ def predict_command(args) -> Path:
         post = build_postproc(args.postproc or cfg.eval.postproc)
         plans = plan_split(model, dataset, batch_size=cfg.eval.batch_size, postproc=post, name=spec.name)
         what = f"planner {spec.name}"
-    else:
-        import torch
 
+        def plan_features(feats):
+            if model.uses_records:
+                raise UserError("this planner needs scene records, which synthetic scenes have not",
+                                key="--planner", value=spec.name)
+            plan = torch.from_numpy(np.asarray(model.plan(feats, None), dtype=np.float64))
+            return plan if post is None else post(plan.float(), feats.status).double()
+    else:
         from gfexp.eval.commands import load_planner, predict, resolve_target
         from gfexp.postproc.base import build_postproc
 
@@ -84,13 +95,44 @@ def predict_command(args) -> Path:
         post = build_postproc(args.postproc or cfg.eval.postproc)
         plans, _ = predict(planner, dataset, batch_size=cfg.eval.batch_size, postproc=post, miou=False, device=dev)
         what = f"checkpoint {ckpt}"
+
+        def plan_features(feats):
+            with torch.no_grad():
+                traj = planner(feats.to(dev), build_map=False).trajectory
+                if post is not None:
+                    traj = post(traj, feats.status.to(traj.device))
+            return traj.detach().double().cpu()
     first = {t: np.asarray(p) for t, p in zip(dataset.tokens, plans)}
-    if args.navsim_split == "navhard":
-        print("warning: navhard's second stage (synthetic scenes) is not read by gfexp's navsim source; the "
-              "file's second_stage is empty (pass a second-stage file to `gfexp navsim export --second-stage`)",
+    second = {}
+    if args.synthetic_scenes:
+        second = _second_stage(cfg, args, dataset.preset, plan_features)
+    elif args.navsim_split == "navhard":
+        print("warning: no --synthetic-scenes: the file's second stage is empty (navhard has two stages)",
               file=sys.stderr)
-    return write_predictions(args.out, first, {}, navsim_split=args.navsim_split,
+    return write_predictions(args.out, first, second, navsim_split=args.navsim_split,
                              meta={"source": what, "dataset": str(dataset.path), "split": args.split})
+
+
+def _second_stage(cfg, args, preset, plan_features) -> dict:
+    """Plans of navhard's synthetic scenes, from their current frame's sensors (no records)."""
+    from gfexp.data.contract import Features
+    from gfexp.data.sources.navsim import features as F
+    from gfexp.data.sources.navsim.formats import load_scene_filter
+    from gfexp.data.sources.navsim.source import navsim_config
+    from gfexp.data.sources.navsim.synthetic_scenes import load_synthetic_scene, scene_inputs, select
+    from gfexp.progress import progress
+
+    if not args.synthetic_sensor_blobs:
+        raise UserError("--synthetic-scenes needs --synthetic-sensor-blobs", key="--synthetic-sensor-blobs")
+    nc = navsim_config(cfg.data)
+    spec = load_scene_filter(nc.splits[args.split].scene_filter)
+    chosen = select(args.synthetic_scenes, spec)
+    out = {}
+    for token, path in progress(chosen, desc="planning synthetic scenes"):
+        frame, images, points = scene_inputs(load_synthetic_scene(path), args.synthetic_sensor_blobs)
+        feats = Features.collate([F.features(frame, images, points, preset)])
+        out[token] = plan_features(feats)[0].numpy()
+    return out
 
 
 def _navsim_data(cfg, file) -> None:

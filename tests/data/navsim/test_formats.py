@@ -122,3 +122,20 @@ def test_transfusers_stitched_view_crops_and_stitches():
     # 1088 + 1920 + 1088 columns -> 272 + 480 + 272; each part in its own channel, no cropped rows
     assert out[0, :, 5:267].min() == 1.0 and out[1, :, 277:747].min() == 1.0 and out[2, :, 757:1019].min() == 1.0
     assert out[0, :, 280:].max() == 0.0 and out[2, :, :740].max() == 0.0
+
+
+def test_synthetic_scene_reader_builds_nothing_it_does_not_know(tmp_path):
+    from gfexp.data.sources.navsim.synthetic_scenes import Inert, load_synthetic_scene
+
+    marker = "/tmp/gfexp-pwned-by-synthetic-scene"
+    if os.path.exists(marker):
+        os.remove(marker)
+    path = tmp_path / "s.pkl"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    path.write_bytes(pickle.dumps({"scene_metadata": {}, "frames": [], "extended_detections_tracks": Payload()}))
+    scene = load_synthetic_scene(path)
+    assert isinstance(scene["extended_detections_tracks"], Inert) and not os.path.exists(marker)

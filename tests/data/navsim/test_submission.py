@@ -105,3 +105,29 @@ def test_predict_writes_8x3_per_token(tmp_path, capsys):
     assert main(["navsim", "export", str(out), "--team-name", "t", "--authors", "a", "--email", "e",
                  "--institution", "i", "--country", "c", "--out", str(sub)]) == 0
     assert sub.is_file()
+
+
+def test_navhard_second_stage_from_synthetic_scenes(tmp_path):
+    pytest.importorskip("pyogrio")
+    import yaml
+
+    from gfexp.cli import main
+    from gfexp.data.sources.navsim.fixtures import write_fixture, write_synthetic_scenes
+    from gfexp.data.sources.navsim.synthetic_scenes import Inert, load_synthetic_scene
+
+    fx = write_fixture(tmp_path / "fx", scenes=1, cache=False)
+    pairs = write_synthetic_scenes(fx, tmp_path / "synthetic_scene_pickles")
+    scene = load_synthetic_scene(next(iter(sorted((tmp_path / "synthetic_scene_pickles").glob("*.pkl")))))
+    assert isinstance(scene["extended_traffic_light_data"][0], Inert)  # a nuPlan object, never built
+    cfg = {"data": {"source": "navsim", "preset": "tiny", "root": str(tmp_path / "data"), "navsim": {
+        "logs": str(fx.logs), "sensor_blobs": str(fx.sensor_blobs), "maps": str(fx.maps), "jobs": 1,
+        "splits": {"test": {"data_split": "test", "scene_filter": str(fx.scene_filter)}}}}}
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "pred.json"
+    assert main(["navsim", "predict", "--planner", "standstill", "--config", str(tmp_path / "c.yaml"),
+                 "--navsim-split", "navhard", "--synthetic-scenes", str(tmp_path / "synthetic_scene_pickles"),
+                 "--synthetic-sensor-blobs", str(fx.sensor_blobs / "test"), "--out", str(out)]) == 0
+    preds = json.loads(out.read_text())
+    assert sorted(preds["second_stage"]) == sorted(pairs)
+    for syn, original in pairs.items():  # the same current frame: the same plan (standstill: no records)
+        np.testing.assert_allclose(preds["second_stage"][syn], preds["first_stage"][original], atol=1e-6)

@@ -331,3 +331,70 @@ def _write_map(path: Path, m: MapRecord) -> dict:
         shifted[name] = {**spec, "geoms": list(geoms)}
     write_gpkg(path, shifted, crs=STORED_CRS, projected=PROJECTED_CRS)
     return {"lane": fid, "block": block}
+
+
+# ---- synthetic scenes (navhard's second stage) ----------------------------------------------------
+
+
+class _NuplanStandIn:
+    """Pickled under a nuPlan class name, as the real scenes' extended_* fields are."""
+
+    def __init__(self, value):
+        self.value = value
+
+
+def write_synthetic_scenes(fx: Fixture, folder: str | Path) -> dict[str, str]:
+    """One synthetic scene per fixture scene, as navsim `Scene.save_to_disk` writes them, whose
+    current frame is the original's (same sensors, relative to `fx.sensor_blobs / split`):
+    returns {synthetic initial_token: original token}. Their `extended_*` fields hold an object of
+    a nuPlan class name, which readers must not need."""
+    import pickle
+    import sys
+    import types
+
+    folder = _mkdir(Path(folder))
+    out = {}
+    name = "nuplan.common.maps.maps_datatypes"
+    added = [p for p in ("nuplan", "nuplan.common", "nuplan.common.maps", name) if p not in sys.modules]
+    for p in added:
+        sys.modules[p] = types.ModuleType(p)
+    _NuplanStandIn.__module__, _NuplanStandIn.__qualname__ = name, "TrafficLightStatuses"
+    sys.modules[name].TrafficLightStatuses = _NuplanStandIn
+    try:
+        for log in sorted((fx.logs / fx.split).glob("*.pkl")):
+            frames = formats.load_log(log)
+            for cur in SCENE_FRAMES:
+                window = frames[cur - 3:cur + 1]
+                original = str(frames[cur]["token"])
+                syn = _token(original, "synthetic")
+                scene = {"scene_metadata": {"log_name": frames[cur]["log_name"], "scene_token": syn,
+                                            "map_name": frames[cur]["map_location"], "initial_token": syn,
+                                            "num_history_frames": 4, "num_future_frames": 0,
+                                            "corresponding_original_scene": original},
+                         "frames": [_synthetic_frame(f, i == len(window) - 1) for i, f in enumerate(window)],
+                         "extended_traffic_light_data": [_NuplanStandIn(1)], "extended_detections_tracks": []}
+                (folder / f"{syn}.pkl").write_bytes(pickle.dumps(scene, protocol=pickle.HIGHEST_PROTOCOL))
+                out[syn] = original
+    finally:
+        for p in added:
+            sys.modules.pop(p, None)
+        _NuplanStandIn.__module__, _NuplanStandIn.__qualname__ = __name__, "_NuplanStandIn"
+    return out
+
+
+def _synthetic_frame(frame: dict, with_sensors: bool) -> dict:
+    cams = {}
+    for ch in formats.CAM_CHANNELS:
+        c = frame["cams"][ch]
+        cams[ch.lower()] = ({"data_path": Path(c["data_path"]), **{k: c[k] for k in formats.CAM_KEYS[1:]}}
+                            if with_sensors and ch in formats.VIEW_CHANNEL.values() else {})
+    dyn = np.asarray(frame["ego_dynamic_state"], dtype=np.float32)
+    return {"token": frame["token"], "timestamp": frame["timestamp"], "roadblock_ids": frame["roadblock_ids"],
+            "traffic_lights": frame["traffic_lights"],
+            "annotations": {"boxes": frame["anns"]["gt_boxes"], "names": list(frame["anns"]["gt_names"]),
+                            "velocity_3d": frame["anns"]["gt_velocity_3d"],
+                            "instance_tokens": frame["anns"]["instance_tokens"],
+                            "track_tokens": frame["anns"]["track_tokens"]},
+            "ego_status": {"ego_pose": np.zeros(3), "ego_velocity": dyn[:2], "ego_acceleration": dyn[2:],
+                           "driving_command": np.asarray(frame["driving_command"]), "in_global_frame": False},
+            "lidar_path": Path(frame["lidar_path"]) if with_sensors else None, "camera_dict": cams}
