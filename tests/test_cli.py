@@ -18,7 +18,7 @@ PROBE = """
 import contextlib, io, json, sys
 from gfexp.cli import COMMANDS, main
 helps = [[name] for name in COMMANDS] + [["data", sub] for sub in ("generate", "show", "anchors", "demo")]
-helps += [["store", "check"]]
+helps += [["store", "check"], ["data", "navsim"], ["data", "navsim", "convert"], ["navsim", "predict"], ["navsim", "export"]]
 seen = {}
 for argv in helps:
     out = io.StringIO()
