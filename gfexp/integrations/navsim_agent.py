@@ -3,8 +3,8 @@ NAVSIM's own `run_pdm_score.py` and `run_create_submission_pickle.py` (agent YAM
 `gfexp/integrations/gfexp_agent.yaml`, copied into navsim's
 `planning/script/config/common/agent/`). This is the only gfexp module that imports navsim, and it
 runs only inside an environment that has both (docs/navsim.md: NAVSIM pins Python 3.9 and gfexp
-needs 3.10, so that environment is NAVSIM's with a newer Python -- **UNVERIFIED** that navsim runs
-there; the submission export `gfexp navsim export` needs no navsim at all).
+needs 3.10, so that environment is NAVSIM's with a newer Python, where navsim running is not
+verified here; the submission export `gfexp navsim export` needs no navsim at all).
 
 Its sensor config loads cam_l0, cam_f0, cam_r0 and lidar_pc at history index 3 (the current frame),
 as TransFuser's; its feature builder turns an `AgentInput` into the contract's Features with the

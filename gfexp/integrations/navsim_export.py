@@ -10,7 +10,7 @@ Submission pickle (`gfexp navsim export`), the layout of the NAVSIM version it t
   challenge): {"team_name", "authors", "email", "institution", "country / region",
   "first_stage_predictions": [{token: Trajectory}], "second_stage_predictions": [{token: Trajectory}]};
 - `v1.1` (the v1.1 branch, navtest leaderboard): the same metadata and "predictions": [{token: Trajectory}]
-  (**UNVERIFIED** against that branch's file: taken from its documentation).
+  (not checked against that branch's file, taken from its documentation: docs/navsim.md).
 `Trajectory` is `navsim.common.dataclasses.Trajectory(poses float32 [8, 3], trajectory_sampling)`
 with nuplan's `TrajectorySampling(num_poses=8, time_horizon=4, interval_length=0.5)`; both are plain
 dataclasses, pickled by class name and `__dict__`. gfexp pickles stand-ins registered under those

@@ -11,7 +11,7 @@ Distortion is ignored, as TransFuser does.
 lidar2img [V, 4, 4] = K4' @ inv(T_cam->lidar), T_cam->lidar = [sensor2lidar_rotation |
 sensor2lidar_translation]: it maps a point of the LiDAR frame, the frame of `lidar_bev`, to
 (u d, v d, d, 1). gfexp treats the LiDAR frame as the ego frame, as TransFuser does with its
-LiDAR histogram (UNVERIFIED: the lidar-to-rear-axle offset in OpenScene logs).
+LiDAR histogram (not verified here, docs/navsim.md: the lidar-to-rear-axle offset in OpenScene logs).
 
 lidar_bev: TransFuser's `_get_lidar_feature` exactly (navsim/agents/transfuser/transfuser_features.py):
 points x, y, z of the PCD, those with z < max_height_lidar (100 m) and z > lidar_split_height

@@ -10,7 +10,7 @@ TransFuser feature cache. Every key, dtype and shape is pinned to the file that 
   `database/utils/pointclouds/pointcloud.py` (`PointCloud.parse`, binary data only) into
   `to_pcd_bin2`: float32 [6, N] rows x, y, z, intensity, ring, lidar_info.
 - Camera `sensor_blobs/<split>/<log>/CAM_*/<token>.jpg`: read by navsim `Cameras.from_camera_dict`
-  as `np.array(Image.open(path))`, uint8 [H, W, 3] (1920 x 1080 in OpenScene: UNVERIFIED by code).
+  as `np.array(Image.open(path))`, uint8 [H, W, 3] (1920 x 1080 in OpenScene: not verified by code, docs/navsim.md).
 - Scene filter YAML (navsim `planning/script/config/common/train_test_split/scene_filter/*.yaml`),
   fields of navsim `SceneFilter` (`navsim/common/dataclasses.py`).
 - Feature/target cache `<cache>/<log>/<token>/<builder>.gz`: gzip (compresslevel 1) pickle of
