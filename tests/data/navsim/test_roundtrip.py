@@ -165,6 +165,17 @@ def test_a_damaged_sample_is_converted_again(world, tmp_path):
     assert bool((f.camera == f0.camera).all())
 
 
+def test_a_deleted_record_is_converted_again_on_open(world, tmp_path):
+    fx, cfg, ds = world
+    copy = _cfg(fx, tmp_path / "data")
+    folder = source_of(copy).ensure(copy, "test")
+    record = folder / "records" / f"{ds.tokens[2]}.npz"
+    want = record.read_bytes()
+    record.unlink()
+    assert source_of(copy).ensure(copy, "test") == folder
+    assert record.read_bytes() == want
+
+
 def test_missing_sensor_files_are_listed_or_an_error(world, tmp_path):
     fx, _, ds = world
     blobs = tmp_path / "blobs"

@@ -197,7 +197,13 @@ def convert(nc: NavsimConfig, preset: str, split: str, root: str | Path, *, quie
     from gfexp.progress import progress
 
     folder, ident = dataset_folder(nc, preset, split, root)
-    if manifest_problem(read_json(folder / MANIFEST)) is None:
+    manifest = read_json(folder / MANIFEST)
+    if manifest_problem(manifest) is None:
+        for rel, (_, size) in sorted(manifest["files"].items()):  # stat only; sha256 is checked on read
+            path = folder / rel
+            if not path.is_file() or path.stat().st_size != size:
+                _warn(f"{path}: missing or truncated; converting its scene again")
+                repair_token(folder, manifest, Path(rel).stem)
         return folder
     for sub in ("samples", "records", "scenes"):
         (folder / sub).mkdir(parents=True, exist_ok=True)
