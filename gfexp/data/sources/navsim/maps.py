@@ -166,6 +166,8 @@ def build_map(layers: dict[str, Layer], origin=(0.0, 0.0), *, source: str = "?")
     lanes_l, paths, conns = layers["lanes_polygons"], layers["baseline_paths"], layers["lane_connectors"]
     line_of_lane, line_of_conn = {}, {}
     for g, lf, cf in zip(paths.geoms, paths.col("lane_fid"), paths.col("lane_connector_fid")):
+        if g is None or g.is_empty:
+            continue
         if _id(lf) is not None:
             line_of_lane[_id(lf)] = g
         elif _id(cf) is not None:
@@ -173,7 +175,7 @@ def build_map(layers: dict[str, Layer], origin=(0.0, 0.0), *, source: str = "?")
     conn_poly = {}
     if "gen_lane_connectors_scaled_width_polygons" in layers:
         cp = layers["gen_lane_connectors_scaled_width_polygons"]
-        conn_poly = {_id(c): g for g, c in zip(cp.geoms, cp.col("lane_connector_fid"))}
+        conn_poly = {_id(c): g for g, c in zip(cp.geoms, cp.col("lane_connector_fid")) if g is not None}
     lanes: dict[int, Lane] = {}
     roadblock: dict[int, int] = {}
     group_index: dict[int, dict[int, int]] = {}
@@ -232,6 +234,8 @@ def build_map(layers: dict[str, Layer], origin=(0.0, 0.0), *, source: str = "?")
     if "stop_polygons" in layers:
         sp = layers["stop_polygons"]
         for fid, poly, kind in zip(sp.fids, sp.geoms, sp.col("stop_polygon_type_fid")):
+            if poly is None or poly.is_empty:
+                continue
             governed = tuple(c for c in light_connectors.get(int(fid), ()) if c in lanes)
             if governed and (_id(kind) in (None, TRAFFIC_LIGHT_STOP)):
                 lights.append(TrafficLight(id=int(fid), stop_line=_stop_line(poly), lane_ids=governed))
