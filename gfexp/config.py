@@ -18,15 +18,14 @@ relative to the file; `compose`), as Hydra's defaults list does.
 from __future__ import annotations
 
 import inspect
-import types
-import typing
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from gfexp.configbase import Component, SafeName, Seed, Strict
+from gfexp.configbase import (Component, SafeName, Seed, Strict, _type_name, dotted_key,  # noqa: F401  (re-exported)
+                              parse_block, user_error_from)
 from gfexp.data.config import DataConfig
 from gfexp.errors import UserError
 from gfexp.eval.config import EvalConfig
@@ -389,10 +388,7 @@ def check_model_params(cfg: ExperimentConfig, *, file: str | None) -> None:
 
     for key, model, params in (("model.map_params", MapLossParams, cfg.model.map_params),
                                ("model.agent_params", AgentHeadParams, cfg.model.agent_params)):
-        try:
-            model.model_validate(params)
-        except ValidationError as exc:
-            raise user_error_from(exc, model, file=file, prefix=key.split(".")) from None
+        parse_block(model, params, key=key, file=file)
 
 
 def check_anchors(cfg: ExperimentConfig, source: Any, *, file: str | None) -> None:
@@ -446,10 +442,7 @@ def check_params(entry: Any, params: dict, *, key: str, file: str | None) -> Non
     """
     params_model = getattr(entry, "Params", None)
     if isinstance(params_model, type) and issubclass(params_model, BaseModel):
-        try:
-            params_model.model_validate(params or {})
-        except ValidationError as exc:
-            raise user_error_from(exc, params_model, file=file, prefix=key.split(".")) from None
+        parse_block(params_model, params, key=key, file=file)
         return
     from_config = getattr(entry, "from_config", None)
     if from_config is None or not _takes_params_alone(from_config):
@@ -479,103 +472,3 @@ def _get_dotted(obj: Any, key: str) -> Any:
     for part in key.split("."):
         obj = getattr(obj, part)
     return obj
-
-
-# ---- pydantic errors -> UserError ---------------------------------------------------------------
-
-
-def user_error_from(exc: ValidationError, model: type[BaseModel] | None, *, file: str | None,
-                    prefix: list[str] | None = None) -> UserError:
-    """Turn pydantic's first error into a UserError with dotted key, value and allowed values."""
-    # An unknown key usually explains the other errors (a misspelt key leaves its field missing).
-    errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
-    first = errors[0]
-    loc = [str(p) for p in first["loc"]]
-    key = dotted_key((prefix or []) + list(first["loc"]))
-    rest = "".join(f"\n  also: {dotted_key(e['loc'])}: {e['msg']}" for e in errors[1:])
-    details = rest.lstrip("\n") or None
-    if first["type"] == "extra_forbidden":
-        allowed = _fields_at(model, loc[:-1]) if model else None
-        return UserError("unknown key", file=file, key=key, value=loc[-1], allowed=allowed,
-                         details=details)
-    allowed = _allowed_at(model, loc) if model else None
-    return UserError(first["msg"], file=file, key=key, value=first.get("input"), allowed=allowed,
-                     details=details)
-
-
-def dotted_key(loc) -> str:
-    """('metrics', 0, 'goal') -> 'metrics[0].goal'."""
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out
-
-
-def _model_at(model: type[BaseModel], loc: list[str]) -> type[BaseModel] | None:
-    """The pydantic model class reached by following field names in `loc`, or None."""
-    for part in loc:
-        if isinstance(part, int) or str(part).isdigit():
-            continue  # a list index: the element's model is the list's item model
-        field = model.model_fields.get(part)
-        if field is None:
-            return None
-        sub = _model_in(field.annotation)
-        if sub is None:
-            return None
-        model = sub
-    return model
-
-
-def _model_in(annotation: Any) -> type[BaseModel] | None:
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return annotation
-    for arg in typing.get_args(annotation):
-        sub = _model_in(arg)
-        if sub is not None:
-            return sub
-    return None
-
-
-def _fields_at(model: type[BaseModel], loc: list[str]) -> list[str] | None:
-    sub = _model_at(model, loc)
-    return list(sub.model_fields) if sub is not None else None
-
-
-def _allowed_at(model: type[BaseModel], loc: list[str]) -> list[str] | None:
-    """Allowed values of a Literal field, else the field's type written out, else None."""
-    parent = _model_at(model, loc[:-1]) if loc else None
-    field = parent.model_fields.get(loc[-1]) if parent is not None else None
-    if field is None:
-        return None
-    ann = field.annotation
-    literals = _literals(ann)
-    if literals:
-        return literals
-    return [_type_name(ann)]
-
-
-def _literals(annotation: Any) -> list[Any]:
-    if typing.get_origin(annotation) is Literal:
-        return list(typing.get_args(annotation))
-    out: list[Any] = []
-    for arg in typing.get_args(annotation):
-        out += _literals(arg)
-    return out
-
-
-def _type_name(annotation: Any) -> str:
-    """A type as it is written in code (`dict[str, float] | None`), constraints left out."""
-    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
-    if origin is typing.Annotated:
-        return _type_name(args[0])
-    if origin in (typing.Union, types.UnionType):
-        return " | ".join(_type_name(a) for a in args)
-    if args and origin is not Literal:
-        return f"{getattr(origin, '__name__', origin)}[{', '.join(map(_type_name, args))}]"
-    if annotation is type(None):
-        return "None"
-    if annotation is Ellipsis:
-        return "..."
-    if isinstance(annotation, type):
-        return annotation.__name__
-    return str(annotation).replace("typing.", "")

@@ -15,10 +15,13 @@ Where a default comes from is part of its field: `Field(128, json_schema_extra=c
 from __future__ import annotations
 
 import re
+import types
 import typing
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+
+from gfexp.errors import UserError
 
 # A name that becomes a file or folder name (a sweep's frozen list, a run folder): no separators,
 # nothing hidden or relative ('.', '..'), nothing a shell or another filesystem mangles.
@@ -40,7 +43,7 @@ SafeName = Annotated[str, AfterValidator(check_name)]
 SEED_LIMIT = 2**32
 Seed = Annotated[int, Field(ge=0, lt=SEED_LIMIT)]
 # Sizes: far above anything a CPU or a node trains on, far below what allocates without end.
-MAX_SCENES = 1_000_000  # per split (gfexp.data.synthetic.GeneratorConfig.scenes)
+MAX_SCENES = 1_000_000  # per split (gfexp.data.sources.synthetic.GeneratorConfig.scenes)
 MAX_BATCH = 65_536
 MAX_WORKERS = 256
 
@@ -119,3 +122,116 @@ def _holds_bool(value: Any) -> bool:
     elif not isinstance(value, (list, tuple)):
         return False
     return any(_holds_bool(v) for v in value)
+
+
+# ---- pydantic errors -> UserError ---------------------------------------------------------------
+# The one converter: every block and every component's params is validated through `parse_block`
+# (or `user_error_from` where the caller validates itself), so all of them name a bad key the same way.
+
+
+def parse_block(model: type[BaseModel], values: dict | None, *, key: str | None = None,
+                file: str | None = None):
+    """`model` validated from `values` (None: all defaults); a bad value is a UserError naming the
+    dotted key under `key` (`model.fusion.params`), the value and what is allowed."""
+    try:
+        return model.model_validate(values or {})
+    except ValidationError as exc:
+        raise user_error_from(exc, model, file=file, prefix=key.split(".") if key else None) from None
+
+
+
+def user_error_from(exc: ValidationError, model: type[BaseModel] | None, *, file: str | None,
+                    prefix: list[str] | None = None) -> UserError:
+    """Turn pydantic's first error into a UserError with dotted key, value and allowed values."""
+    # An unknown key usually explains the other errors (a misspelt key leaves its field missing).
+    errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
+    first = errors[0]
+    loc = [str(p) for p in first["loc"]]
+    key = dotted_key((prefix or []) + list(first["loc"]))
+    rest = "".join(f"\n  also: {dotted_key(e['loc'])}: {e['msg']}" for e in errors[1:])
+    details = rest.lstrip("\n") or None
+    if first["type"] == "extra_forbidden":
+        allowed = _fields_at(model, loc[:-1]) if model else None
+        return UserError("unknown key", file=file, key=key, value=loc[-1], allowed=allowed,
+                         details=details)
+    allowed = _allowed_at(model, loc) if model else None
+    return UserError(first["msg"], file=file, key=key, value=first.get("input"), allowed=allowed,
+                     details=details)
+
+
+def dotted_key(loc) -> str:
+    """('metrics', 0, 'goal') -> 'metrics[0].goal'."""
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def _model_at(model: type[BaseModel], loc: list[str]) -> type[BaseModel] | None:
+    """The pydantic model class reached by following field names in `loc`, or None."""
+    for part in loc:
+        if isinstance(part, int) or str(part).isdigit():
+            continue  # a list index: the element's model is the list's item model
+        field = model.model_fields.get(part)
+        if field is None:
+            return None
+        sub = _model_in(field.annotation)
+        if sub is None:
+            return None
+        model = sub
+    return model
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        sub = _model_in(arg)
+        if sub is not None:
+            return sub
+    return None
+
+
+def _fields_at(model: type[BaseModel], loc: list[str]) -> list[str] | None:
+    sub = _model_at(model, loc)
+    return list(sub.model_fields) if sub is not None else None
+
+
+def _allowed_at(model: type[BaseModel], loc: list[str]) -> list[str] | None:
+    """Allowed values of a Literal field, else the field's type written out, else None."""
+    parent = _model_at(model, loc[:-1]) if loc else None
+    field = parent.model_fields.get(loc[-1]) if parent is not None else None
+    if field is None:
+        return None
+    ann = field.annotation
+    literals = _literals(ann)
+    if literals:
+        return literals
+    return [_type_name(ann)]
+
+
+def _literals(annotation: Any) -> list[Any]:
+    if typing.get_origin(annotation) is Literal:
+        return list(typing.get_args(annotation))
+    out: list[Any] = []
+    for arg in typing.get_args(annotation):
+        out += _literals(arg)
+    return out
+
+
+def _type_name(annotation: Any) -> str:
+    """A type as it is written in code (`dict[str, float] | None`), constraints left out."""
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is typing.Annotated:
+        return _type_name(args[0])
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in args)
+    if args and origin is not Literal:
+        return f"{getattr(origin, '__name__', origin)}[{', '.join(map(_type_name, args))}]"
+    if annotation is type(None):
+        return "None"
+    if annotation is Ellipsis:
+        return "..."
+    if isinstance(annotation, type):
+        return annotation.__name__
+    return str(annotation).replace("typing.", "")

@@ -85,7 +85,7 @@ def unsourced(model: type[BaseModel]) -> list[str]:
 
 def param_rows(model: type[BaseModel]) -> list[ParamRow]:
     """One row per field of `model`, in declaration order."""
-    from gfexp.config import _type_name  # the type as it is written in code; gfexp.config is torch-free
+    from gfexp.configbase import _type_name  # the type as it is written in code
 
     rows = []
     for name, f in model.model_fields.items():

@@ -127,7 +127,7 @@ def _raised_at(exc: BaseException, module: str) -> str | None:
 FUSION: Registry = Registry("fusion", ["gfexp.models.fusion"])
 HEAD: Registry = Registry("head", ["gfexp.models.heads"])
 BACKBONE: Registry = Registry("backbone", ["gfexp.models.backbones"])
-DATASET: Registry = Registry("dataset", ["gfexp.data"])
+DATASET: Registry = Registry("dataset", ["gfexp.data.sources.synthetic"])
 POSTPROC: Registry = Registry("postproc", ["gfexp.postproc"])
 METRIC: Registry = Registry("metric", ["gfexp.eval"])
 ENGINE: Registry = Registry("engine", ["gfexp.engine"])

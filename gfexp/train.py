@@ -216,9 +216,9 @@ def planner_from_checkpoint(path: str | Path, *, device: str | torch.device = "c
 
 
 def resolve_data(data: Dataset | DataConfig, preset: Preset | None) -> tuple[Dataset, Preset]:
-    """A train Dataset and its preset, from a DataConfig (generated on first use) or a Dataset."""
+    """A train Dataset and its preset, from a DataConfig (its source's split, built on first use) or a Dataset."""
     if isinstance(data, DataConfig):
-        from gfexp.data.synthetic import open_split
+        from gfexp.data import open_split
 
         return open_split(data, "train"), Preset.get(data.preset)
     preset = preset or getattr(data, "preset", None)
@@ -248,7 +248,7 @@ def resolve_val(data, val_data) -> Dataset | None:
     """The validation split scored after every epoch: given, else the DataConfig's val split."""
     if val_data is not None or not isinstance(data, DataConfig):
         return val_data
-    from gfexp.data.synthetic import open_split
+    from gfexp.data import open_split
 
     return open_split(data, "val")
 

@@ -26,10 +26,9 @@ def run(args: argparse.Namespace) -> list[Figure]:
     from gfexp.config import ExperimentConfig
     from gfexp.configbase import Component
     from gfexp.data.contract import Preset
-    from gfexp.eval.closed_loop import aggregate_routes, baseline_driver, drive_routes
+    from gfexp.eval.closed_loop import aggregate_routes, baseline_driver, drive_routes, route_set
     from gfexp.eval.config import ClosedLoopConfig
     from gfexp.eval.planners import build_planner, planner_class
-    from gfexp.world.routes import route_set
 
     Preset.get(args.preset)  # a bad name fails before any driving
     routes = route_set(args.routes, key="--routes")

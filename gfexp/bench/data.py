@@ -29,7 +29,7 @@ def measure(preset: str, scenes: int, seed: int) -> tuple[float, float, int]:
     """Samples per CPU-second and per wall-second for `scenes` fresh episodes, and the sample count."""
     import torch
 
-    from gfexp.data.synthetic import GeneratorConfig, generate
+    from gfexp.data.sources.synthetic import GeneratorConfig, generate  # the world's generator itself
 
     torch.set_num_threads(1)
     cfg = GeneratorConfig(preset=preset, split="train", scenes=scenes, seed=seed)

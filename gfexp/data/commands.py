@@ -59,27 +59,15 @@ def parse_mix(text: str) -> dict[str, float]:
 
 def _generate(args, *, root: str | None = None) -> Path:
     """The dataset `args` describe, generated under `root` (default `args.out`) unless cached."""
-    from gfexp.data.synthetic import GeneratorConfig, generate
-    from gfexp.world.scenarios import sample_kinds  # noqa: F401  (fail early if the world is missing)
+    from gfexp.configbase import parse_block
+    from gfexp.data.sources.synthetic import GeneratorConfig, generate  # the world's generator, with its flags
 
     chosen = getattr(args, "filter", "default")
     flt = {} if chosen == "default" else {"filter": chosen}
-    cfg = _validated(GeneratorConfig, preset=args.preset, split=args.split, scenes=args.scenes, seed=args.seed,
-                     samples_per_scene=args.samples_per_scene, scenario_mix=parse_mix(args.mix), **flt)
+    cfg = parse_block(GeneratorConfig, dict(preset=args.preset, split=args.split, scenes=args.scenes, seed=args.seed,
+                                            samples_per_scene=args.samples_per_scene,
+                                            scenario_mix=parse_mix(args.mix), **flt))
     return generate(cfg, root or args.out, jobs=args.jobs)
-
-
-def _validated(model, **values):
-    from pydantic import ValidationError
-
-    try:
-        return model(**values)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        key = ".".join(map(str, err["loc"]))
-        allowed = err.get("ctx", {}).get("expected")
-        raise UserError(err["msg"], key=key, value=err.get("input"),
-                        details=f"allowed: {allowed}" if allowed else None) from None
 
 
 def find_token(token: str, data: str | Path):
@@ -95,7 +83,7 @@ def find_token(token: str, data: str | Path):
 
 
 def _show(token: str, data, output: str) -> None:
-    from gfexp.world.show import draw_sample
+    from gfexp.viz.show import draw_sample
 
     ds = find_token(token, data)
     feats, targs = ds[ds.index_of(token)]

@@ -1,15 +1,15 @@
 """Reading a generated dataset: a torch `Dataset` of (Features, Targets) plus scene records.
 
-On-disk layout of one dataset folder (written by `gfexp.data.synthetic`):
+On-disk layout of one dataset folder (written by a data source, `gfexp.data.sources`):
 
     <root>/<preset>-<split>-<hash>/
-        manifest.json         generator config, token list, `complete` flag
+        manifest.json         source name, its config, token list, `complete` flag
         samples/<token>.npz   the tensors of one sample (compact dtypes, see `encode_sample`)
         records/<token>.npz   its SceneRecord (map, agents over time, lights, expert log, route)
         anchors.npy           K-means trajectory vocabulary [K, 8, 2] (train splits, `gfexp data anchors`)
 
 Every file a manifest lists (`files`: sha256 and size) is checked as it is read; one that differs is
-generated again with its scene (`gfexp.data.synthetic.repair_scene`), and one that still differs is
+written again with its scene by the source that wrote it (`DataSource.repair`), and one that still differs is
 a UserError naming it. A folder from before manifests recorded hashes is read unchecked, except
 that its tokens must not repeat and an unreadable file is an error naming it.
 """
@@ -120,9 +120,9 @@ class SampleDataset(Dataset):
         data = self._bytes(rel)
         expected = self._files.get(rel)
         if expected is not None and hashlib.sha256(data).hexdigest() != expected[0]:
-            from gfexp.data.synthetic import repair_scene
+            from gfexp.data.sources.base import repair  # the source named in the manifest rewrites it
 
-            repair_scene(self.path, self.manifest, self.manifest["token_scene"][Path(rel).stem])
+            repair(self.path, self.manifest, self.manifest["token_scene"][Path(rel).stem])
             data = self._bytes(rel)
         if not zipfile.is_zipfile(io.BytesIO(data)):
             raise UserError("damaged dataset file (not an .npz archive); delete the dataset folder to "

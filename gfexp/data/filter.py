@@ -16,7 +16,7 @@ gfexp applies the rule at generation time, per scene: after a scene's episode is
 trivial planner's plan is scored on the scene's tokens with gfexp's own scorer (`gfexp.eval.pdm`,
 default `ScorerConfig`), and the whole scene (all its tokens, so two-frame EC pairs stay intact) is
 dropped when the scores say the planner solves it. Generation then tries further scene seeds until
-the split has the requested number of kept scenes (`gfexp.data.synthetic`).
+the split has the requested number of kept scenes (`gfexp.data.sources.synthetic`).
 
     data:
       filter: none                       # keep every scene

@@ -35,7 +35,7 @@ import numpy as np
 
 from gfexp.data.records import CURRENT_INDEX, NUM_STEPS, LightState, SceneRecord
 from gfexp.eval.config import ClosedLoopConfig, Penalties
-from gfexp.world.routes import ABILITIES, Route
+from gfexp.world.routes import ABILITIES, ROUTE_SETS, Route, route_set  # noqa: F401  (ROUTE_SETS: for the CLI)
 
 INFRACTIONS = ("pedestrian", "vehicle", "static", "red_light", "stop_sign", "off_road", "route_deviation")
 COLLISION_KIND = {"PEDESTRIAN": "pedestrian", "VEHICLE": "vehicle", "STATIC": "static"}  # AgentType names
@@ -268,7 +268,6 @@ def run_closed_loop(exp_cfg, driver: Driver, out_dir, *, definition: dict | None
                     extra: dict | None = None) -> dict[str, float]:
     """Drive the config's route set (`eval.closed_loop.routes` on `eval.split`) and write the record."""
     from gfexp.eval import records
-    from gfexp.world.routes import route_set
 
     cfg = exp_cfg.eval.closed_loop
     routes = route_set(cfg.routes, split=exp_cfg.eval.split, world_seed=exp_cfg.data.seed)

@@ -75,8 +75,7 @@ def evaluate(exp_cfg, checkpoint_path, out_dir, *, split: str | None = None, pos
     """
     import torch
 
-    from gfexp.data.dataset import SampleDataset
-    from gfexp.data.synthetic import ensure_dataset
+    from gfexp.data import open_split
     from gfexp.postproc.base import build_postproc
 
     cfg = effective_config(exp_cfg, split=split, postproc=postproc, human_filter=human_filter)
@@ -90,7 +89,7 @@ def evaluate(exp_cfg, checkpoint_path, out_dir, *, split: str | None = None, pos
 
         planner = load_planner(cfg.model, checkpoint_path, Preset.get(cfg.data.preset), dev)
         return run_closed_loop(cfg, model_driver(planner, post, dev), out_dir, definition=defn)
-    dataset = SampleDataset(ensure_dataset(cfg.data, ecfg.split))
+    dataset = open_split(cfg.data, ecfg.split)
     planner = load_planner(cfg.model, checkpoint_path, dataset.preset, dev)
     plans, cm = predict(planner, dataset, batch_size=ecfg.batch_size, postproc=post, miou=ecfg.miou, device=dev)
     return score_plans(cfg, dataset, plans, out_dir, cm=cm, definition=defn)
@@ -296,8 +295,8 @@ def write_table(out_dir: Path, metrics: dict, fields, rows: list[dict]) -> None:
 def summary(metrics: dict) -> str:
     """A short table: scores (in %), sub-metrics, mIoU, counts; closed loop: DS, RC, IP, SR,
     per-ability success (in %), infractions per km (as is)."""
+    from gfexp.eval.closed_loop import ABILITIES
     from gfexp.eval.pdm import SUBMETRICS
-    from gfexp.world.routes import ABILITIES
 
     keys = ["epdms", "pdms", *SUBMETRICS, "miou", "scenes", "scenes_with_prev", "filtered_scenes",
             "ds", "rc", "ip", "sr", *[f"ability/{a}" for a in ABILITIES], "ability/mean",
@@ -398,7 +397,7 @@ def main(args: argparse.Namespace) -> int:
 
 def check_closed_loop_flags(args: argparse.Namespace) -> None:
     """`--routes` names a known set and comes with `--closed-loop` (checked before any work)."""
-    from gfexp.world.routes import ROUTE_SETS
+    from gfexp.eval.closed_loop import ROUTE_SETS
 
     if args.routes is None:
         return

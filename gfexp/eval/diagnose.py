@@ -180,14 +180,13 @@ def baseline_rows(names, dataset, train_dataset, exp_cfg) -> dict[str, list]:
 def diagnose(exp_cfg, checkpoint, *, split: str = "test", baselines=DEFAULT_BASELINES,
              device: str | None = None) -> dict:
     """Every report of this module for one run on one split."""
-    from gfexp.data.dataset import SampleDataset
-    from gfexp.data.synthetic import ensure_dataset
+    from gfexp.data import open_split
     from gfexp.eval.commands import load_planner, score_rows
     from gfexp.eval.pdm import aggregate
 
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    dataset = SampleDataset(ensure_dataset(exp_cfg.data, split))
-    train_set = SampleDataset(ensure_dataset(exp_cfg.data, "train"))
+    dataset = open_split(exp_cfg.data, split)
+    train_set = open_split(exp_cfg.data, "train")
     planner = load_planner(exp_cfg.model, checkpoint, dataset.preset, dev)
     c = collect(planner, dataset, device=dev)
     rows = score_rows(exp_cfg, dataset, np.concatenate(c.plans))

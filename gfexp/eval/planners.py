@@ -30,7 +30,7 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
-from gfexp.configbase import Component, Strict
+from gfexp.configbase import Component, Strict, parse_block
 from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM
 from gfexp.errors import RunFailure, UserError
 from gfexp.registry import PLANNER
@@ -69,15 +69,7 @@ class BasePlanner:
     @classmethod
     def from_config(cls, params: dict[str, Any] | None, *, seed: int = 0, eval_cfg=None,
                     key: str = "planner.params", file: str | None = None) -> "BasePlanner":
-        from pydantic import ValidationError
-
-        from gfexp.config import user_error_from
-
-        try:
-            parsed = cls.Params.model_validate(params or {})
-        except ValidationError as exc:
-            raise user_error_from(exc, cls.Params, file=file, prefix=key.split(".")) from None
-        return cls(parsed, seed=seed, eval_cfg=eval_cfg)
+        return cls(parse_block(cls.Params, params, key=key, file=file), seed=seed, eval_cfg=eval_cfg)
 
     def fit(self, train_dataset) -> None:
         """Learn from a `SampleDataset` (the train split). Default: nothing to learn."""
@@ -170,8 +162,7 @@ def evaluate_planner(exp_cfg, out_dir, *, planner: Component | None = None, spli
     Returns:
         The flat metrics written to `out_dir/metrics.json` (plus `params_m`), as `evaluate`.
     """
-    from gfexp.data.dataset import SampleDataset
-    from gfexp.data.synthetic import ensure_dataset
+    from gfexp.data import open_split
     from gfexp.eval import records
     from gfexp.eval.commands import _resolved, effective_config, score_plans
     from gfexp.postproc.base import build_postproc
@@ -185,14 +176,14 @@ def evaluate_planner(exp_cfg, out_dir, *, planner: Component | None = None, spli
     model = build_planner(spec, seed=cfg.seed, eval_cfg=ecfg, file=file)
     post = build_postproc(ecfg.postproc)
     if model.learns:
-        model.fit(SampleDataset(ensure_dataset(cfg.data, "train")))
+        model.fit(open_split(cfg.data, "train"))
     defn = records.definition({**_resolved(cfg), "planner": spec.model_dump(mode="json")}, checkpoint=None)
     if ecfg.closed_loop is not None:  # drive the routes instead of planning the split's scenes
         from gfexp.eval.closed_loop import baseline_driver, run_closed_loop
 
         return run_closed_loop(cfg, baseline_driver(model, spec.name, post), out_dir, definition=defn,
                                extra={"params_m": model.num_parameters() / 1e6})
-    dataset = SampleDataset(ensure_dataset(cfg.data, ecfg.split))
+    dataset = open_split(cfg.data, ecfg.split)
     plans = plan_split(model, dataset, batch_size=ecfg.batch_size, postproc=post, name=spec.name)
     return score_plans(cfg, dataset, plans, out_dir, definition=defn,
                        extra={"params_m": model.num_parameters() / 1e6})
@@ -207,15 +198,16 @@ def planner_block(exp_cfg, name: str) -> Component:
 
 def default_out_dir(exp_cfg, spec: Component, split: str, root: str = "results/baselines"):
     """`results/baselines/<planner>-<split>-<dataset id>[-<params hash>]/`: one folder per planner,
-    split and dataset (the dataset id is the content hash of its generator config and code), holding
+    split and dataset (the dataset id is its source's `dataset_id`: for the synthetic world the
+    content hash of its generator config and code), holding
     one record per evaluation definition (`<key>/`, as a run's `eval/<key>/`), never rewritten."""
     import hashlib
     import json
     from pathlib import Path
 
-    from gfexp.data.synthetic import GeneratorConfig, dataset_id
+    from gfexp.data import source_of
 
-    name = f"{spec.name}-{split}-{dataset_id(GeneratorConfig.from_data_config(exp_cfg.data, split))}"
+    name = f"{spec.name}-{split}-{source_of(exp_cfg.data).dataset_id(exp_cfg.data, split)}"
     if spec.params:
         name += "-" + hashlib.sha256(json.dumps(spec.params, sort_keys=True).encode()).hexdigest()[:8]
     return Path(root) / name

@@ -23,10 +23,10 @@ from pathlib import Path
 from typing import Literal
 
 import torch
-from pydantic import Field, ValidationError
+from pydantic import Field
 from torch import nn
 
-from gfexp.configbase import Strict, cite
+from gfexp.configbase import Strict, cite, parse_block
 from gfexp.errors import UserError
 from gfexp.registry import BACKBONE
 
@@ -78,14 +78,7 @@ class Backbone(nn.Module):
 
 def validate_params(params_model: type[Strict], params: dict, key: str) -> Strict:
     """Run pydantic; turn its first error into a UserError naming the dotted key and the rule."""
-    try:
-        return params_model(**(params or {}))
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"])
-        allowed = sorted(params_model.model_fields) if err["type"] == "extra_forbidden" else None
-        raise UserError(err["msg"], key=f"{key}.{loc}" if loc else key, value=err.get("input"),
-                        allowed=allowed) from None
+    return parse_block(params_model, params, key=key)
 
 
 # ---- ResNet ------------------------------------------------------------------------------------

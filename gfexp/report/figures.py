@@ -30,7 +30,7 @@ from gfexp.data.contract import BEV_RANGE_M, LIDAR_RANGE_M  # noqa: E402
 from gfexp.data.records import AgentType  # noqa: E402
 from gfexp.tracking import EpochCurves  # noqa: E402
 from gfexp.viz.scene import EgoScene  # noqa: E402
-from gfexp.world.show import BEV_RGB  # noqa: E402
+from gfexp.viz.show import BEV_RGB  # noqa: E402
 
 # The paper's EPDMS sub-metric columns, in its order (NAVSIM v2: multipliers, then weighted terms).
 SUBMETRICS = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec")

@@ -67,15 +67,14 @@ class Models:
         import torch
 
         from gfexp.config import load_experiment
-        from gfexp.data.dataset import SampleDataset
-        from gfexp.data.synthetic import ensure_dataset
+        from gfexp.data import open_split
         from gfexp.eval.commands import load_planner
         from gfexp.postproc.base import build_postproc
 
         resolved = run.config if run.evaluation is None else {**run.config, "eval": run.evaluation}
         cfg = load_experiment(resolved, file=str(self.store.run_dir(run.id) / "config.yaml"))
         dev = torch.device(self.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-        dataset = SampleDataset(ensure_dataset(cfg.data, cfg.eval.split))
+        dataset = open_split(cfg.data, cfg.eval.split)
         planner = load_planner(cfg.model, self.store.run_dir(run.id) / "checkpoint.pt", dataset.preset, dev)
         return Loaded(run, cfg, dataset, planner, build_postproc(cfg.eval.postproc), dev)
 

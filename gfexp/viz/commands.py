@@ -55,7 +55,7 @@ def looks_like_run(target: str) -> bool:
 
 
 def _from_run(args):
-    from gfexp.data.synthetic import SPLITS
+    from gfexp.data import SPLITS, open_split
 
     if args.run is not None:
         raise UserError("--run goes with a TOKEN; RUN_OR_TOKEN already names a run", key="--run", value=args.run)
@@ -64,7 +64,7 @@ def _from_run(args):
         # before the split is opened: opening can generate it, and bad input must write nothing
         raise UserError("must be at least 1", key="--scenes", value=args.scenes, allowed=["1 or more"])
     split = check_choice(args.split or cfg.eval.split, SPLITS, key="--split")
-    ds = _open_split(cfg, split)
+    ds = open_split(cfg.data, split)
     n = scene_count(args.scenes, len(ds), split)
     return ds, ds.tokens[:n], _load(cfg, ckpt, ds, args.device), "run"
 
@@ -104,13 +104,6 @@ def scene_count(asked: int | None, available: int, split: str) -> int:
     return asked
 
 
-def _open_split(cfg, split: str):
-    from gfexp.data.dataset import SampleDataset
-    from gfexp.data.synthetic import ensure_dataset
-
-    return SampleDataset(ensure_dataset(cfg.data, split))
-
-
 def _load(cfg, ckpt, ds, device: str | None):
     import torch
 
@@ -122,14 +115,15 @@ def _load(cfg, ckpt, ds, device: str | None):
 
 def write_recording(path: Path, ds, tokens: list[str], planner=None) -> None:
     """One `scene` timeline step per token: the sample, its scene and LiDAR points, and with a
-    planner its view. The LiDAR points are re-cast from the record with the dataset's own sensor
-    config and the record's seed, the very rays and noise behind the sample's histogram."""
+    planner its view. The LiDAR points are the dataset's source's (`DataSource.lidar_points`: the
+    synthetic world re-casts them with the dataset's sensor config and the record's seed, the very
+    rays and noise behind the sample's histogram); a source that keeps none logs no points."""
     from gfexp.viz.model import model_view
     from gfexp.viz.rerun import (close_recording, log_info, log_lidar, log_model_view, log_sample,
                                  log_scene, log_statics, open_recording)
-    from gfexp.world.sample import SensorConfig, lidar_points
+    from gfexp.data.sources.base import manifest_source
 
-    sensors = SensorConfig(**ds.manifest["config"].get("sensors", {}))
+    source = manifest_source(ds.path, ds.manifest)
     path.parent.mkdir(parents=True, exist_ok=True)
     stream = open_recording(path)
     log_statics(stream)
@@ -140,7 +134,9 @@ def write_recording(path: Path, ds, tokens: list[str], planner=None) -> None:
         log_info(stream, record)
         log_sample(stream, feats, targs)
         log_scene(stream, record)
-        log_lidar(stream, lidar_points(record, ds.preset, sensors=sensors, seed=record.seed))
+        points = source.lidar_points(ds, token)
+        if points is not None:
+            log_lidar(stream, points)
         if planner is not None:
             log_model_view(stream, model_view(planner, feats))
     close_recording(stream)

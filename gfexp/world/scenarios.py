@@ -25,9 +25,9 @@ from __future__ import annotations
 import zlib
 
 import numpy as np
-from pydantic import Field, ValidationError
+from pydantic import Field
 
-from gfexp.configbase import Strict
+from gfexp.configbase import Strict, parse_block
 from gfexp.data.records import (
     CURRENT_INDEX,
     NUM_STEPS,
@@ -65,14 +65,7 @@ class WorldConfig(Strict):
     @classmethod
     def parse(cls, data: dict | None, *, file: str | None = None, prefix: str = "world") -> WorldConfig:
         """Validate a mapping; errors name the dotted key, the value and what is allowed."""
-        try:
-            return cls(**(data or {}))
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            key = ".".join(str(x) for x in err["loc"])
-            allowed = sorted(cls.model_fields) if err["type"] == "extra_forbidden" else None
-            raise UserError(err["msg"], file=file, key=f"{prefix}.{key}", value=err.get("input"),
-                            allowed=allowed) from None
+        return parse_block(cls, data, key=prefix, file=file)
 
     def road(self, lanes: int | None = None, shoulder: float = 2.5) -> RoadSpec:
         n = lanes or self.lanes

@@ -16,9 +16,8 @@ from gfexp.config import ExperimentConfig, dump_yaml, load_experiment, resolved_
 from gfexp.configbase import Component
 from gfexp.data.config import DataConfig
 from gfexp.data.contract import collate
-from gfexp.data.dataset import SampleDataset
+from gfexp.data import open_split
 from gfexp.data.records import CURRENT_INDEX, Ego
-from gfexp.data.synthetic import ensure_dataset
 from gfexp.errors import UserError
 from gfexp.eval.commands import score_plans
 from gfexp.eval.pdm import score_split
@@ -34,8 +33,8 @@ def data(tmp_path_factory):
     """A tiny train split (3 scenes) and a test split of 4 scenes of mixed kinds (8 tokens)."""
     root = tmp_path_factory.mktemp("baselines")
     cfg = ExperimentConfig(data=DataConfig(root=str(root / "data"), train_scenes=3, test_scenes=4))
-    train = SampleDataset(ensure_dataset(cfg.data, "train"))
-    test = SampleDataset(ensure_dataset(cfg.data, "test"))
+    train = open_split(cfg.data, "train")
+    test = open_split(cfg.data, "test")
     return cfg, train, test, root
 
 

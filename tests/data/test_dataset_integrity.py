@@ -13,7 +13,7 @@ import torch
 
 from gfexp.data.anchors import ANCHORS_FILE, load_anchors
 from gfexp.data.dataset import MANIFEST, SampleDataset, manifest_digest
-from gfexp.data.synthetic import GeneratorConfig, generate
+from gfexp.data.sources.synthetic import GeneratorConfig, generate
 from gfexp.errors import UserError
 
 SMALL = dict(preset="tiny", split="train", scenes=3, seed=5)

@@ -9,7 +9,7 @@ from gfexp.data.config import DataConfig
 from gfexp.data.dataset import SampleDataset
 from gfexp.data.filter import (NAVSIM_RULE, SceneFilter, constant_velocity_plan, default_filter, judge_scene,
                                resolve_filter)
-from gfexp.data.synthetic import GeneratorConfig, dataset_dir, ensure_dataset, generate
+from gfexp.data.sources.synthetic import GeneratorConfig, dataset_dir, ensure_dataset, generate
 from gfexp.errors import UserError
 from gfexp.data.records import LightState
 from gfexp.world.scenarios import generate_episode

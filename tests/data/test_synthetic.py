@@ -8,7 +8,7 @@ import pytest
 
 from gfexp.data.contract import Preset
 from gfexp.data.dataset import SampleDataset
-from gfexp.data.synthetic import GeneratorConfig, dataset_dir, generate
+from gfexp.data.sources.synthetic import GeneratorConfig, dataset_dir, generate
 from gfexp.errors import UserError
 
 SMALL = dict(preset="tiny", split="train", scenes=3, seed=3)

@@ -24,8 +24,7 @@ from matplotlib.container import BarContainer
 from gfexp.cli import main as cli
 from gfexp.config import load_experiment
 from gfexp.data.contract import Features
-from gfexp.data.dataset import SampleDataset
-from gfexp.data.synthetic import ensure_dataset
+from gfexp.data import open_split
 from gfexp.eval.commands import load_planner
 from gfexp.report.figures import SUBMETRICS
 from gfexp.report.page import build_report, read_scene_rows, worst_scenes, write_report
@@ -181,7 +180,7 @@ def test_submetric_bars_are_the_rows_means(store, built):
 
 def _planner(st, run):
     cfg = load_experiment(run.config)
-    ds = SampleDataset(ensure_dataset(cfg.data, "test"))
+    ds = open_split(cfg.data, "test")
     return ds, load_planner(cfg.model, st.run_dir(run.id) / "checkpoint.pt", ds.preset, torch.device("cpu"))
 
 

@@ -18,8 +18,7 @@ from gfexp.config import ExperimentConfig, dump_yaml
 from gfexp.configbase import Component
 from gfexp.data.config import DataConfig
 from gfexp.data.contract import VIEWS, Features, Preset, random_sample
-from gfexp.data.dataset import SampleDataset
-from gfexp.data.synthetic import ensure_dataset
+from gfexp.data import open_split
 from gfexp.eval.commands import load_planner
 from gfexp.models.config import PlannerConfig
 from gfexp.models.fusion import TINY_PARAMS
@@ -46,7 +45,7 @@ def run(tmp_path_factory):
     (run / "config.yaml").write_text(dump_yaml(cfg))
     torch.manual_seed(0)
     torch.save({"model": build_planner(cfg.model, Preset.get("tiny")).state_dict()}, run / "checkpoint.pt")
-    ds = SampleDataset(ensure_dataset(cfg.data, "test"))
+    ds = open_split(cfg.data, "test")
     planner = load_planner(cfg.model, run / "checkpoint.pt", ds.preset, torch.device("cpu"))
     return run, ds, planner
 

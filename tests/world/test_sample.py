@@ -12,7 +12,7 @@ from gfexp.data.records import (
 )
 from gfexp.world.lidar import lidar_histogram
 from gfexp.world.sample import SensorConfig, build_sample, lidar_points, offset_polyline
-from gfexp.world.show import draw_sample
+from gfexp.viz.show import draw_sample
 
 TINY, PAPER = Preset.get("tiny"), Preset.get("paper")
 HEADING = 0.6  # the ego drives along this world heading, so every target needs the frame change

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from gfexp.data.records import SceneRecord
+from gfexp.errors import UserError
 
 SPLITS = ("train", "val", "test")
 
@@ -29,7 +30,8 @@ SPLITS = ("train", "val", "test")
 class DataSource(ABC):
     """One kind of data. Methods take the experiment's `data:` block (`gfexp.data.config.DataConfig`).
 
-    Subclasses implement `ensure`; `check` and `train_samples` are optional refinements.
+    Subclasses implement `ensure`; `check`, `train_samples` and `repair` are optional refinements.
+    A folder's manifest names its source (`"source": NAME`), so a damaged file finds its repairer.
     """
 
     @abstractmethod
@@ -62,6 +64,28 @@ class DataSource(ABC):
         """Samples in the train split when known before building it (None: unknown)."""
         return None
 
+    def lidar_points(self, dataset, token: str) -> np.ndarray | None:
+        """The 3-D LiDAR points [N, >=3] behind sample `token` of `dataset` (a SampleDataset this
+        source wrote), in the ego frame, for `gfexp viz`; None when the source keeps none."""
+        return None
+
+    def dataset_id(self, cfg, split: str) -> str:
+        """A short id of `split`'s content that needs no building (it names baseline result folders).
+        Default: a hash of the data block's defining keys; a source with a content hash uses it."""
+        import hashlib
+        import json
+
+        block = cfg.model_dump(mode="json", exclude={"root", "num_workers"})
+        text = json.dumps({"split": split, "data": block}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    def repair(self, folder: Path, manifest: dict, scene: int) -> None:
+        """Write scene `scene` of a finished folder again, files as its manifest records them (called
+        when a file's sha256 differs). Default: this source cannot, so the error says what to do."""
+        raise UserError(f"a file of scene {scene} differs from the manifest's sha256 and source "
+                        f"'{manifest.get('source')}' cannot write it again; build the dataset anew "
+                        f"(delete {folder})", file=str(folder / "manifest.json"))
+
 
 def source_of(cfg, *, file: str | None = None) -> DataSource:
     """The DataSource instance of a data block (`data.source`, a DATASET name)."""
@@ -69,6 +93,21 @@ def source_of(cfg, *, file: str | None = None) -> DataSource:
 
     entry = DATASET.get(cfg.source, key="data.source", file=file)
     return entry() if isinstance(entry, type) else entry
+
+
+def manifest_source(folder: Path, manifest: dict) -> DataSource:
+    """The source that wrote a dataset folder, as its manifest names it. A manifest from before
+    folders named their source is the synthetic world's, the only source then."""
+    from gfexp.registry import DATASET
+
+    name = manifest.get("source", "synthetic")
+    entry = DATASET.get(name, key="source", file=str(Path(folder) / "manifest.json"))
+    return entry() if isinstance(entry, type) else entry
+
+
+def repair(folder: Path, manifest: dict, scene: int) -> None:
+    """Have the source that wrote `folder` write scene `scene` again (`DataSource.repair`)."""
+    manifest_source(folder, manifest).repair(folder, manifest, scene)
 
 
 def open_split(cfg, split: str):

@@ -18,28 +18,17 @@ from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
 import torch
-from pydantic import ValidationError
 from torch import nn
 
-from gfexp.configbase import Strict
+from gfexp.configbase import Strict, parse_block
 from gfexp.data.contract import STATUS_DIM, Targets
-from gfexp.errors import UserError
 from gfexp.models.repr import PlannerOutput, ReprSpec, SceneRepr
 
 
 def parse_params(model: type[Strict], params: dict[str, Any], *, prefix: str,
                  file: str | None = None) -> Strict:
     """Validate a params dict against `model`; errors name the dotted key, the value and the choices."""
-    try:
-        return model(**params)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"])
-        allowed = sorted(model.model_fields) if err["type"] == "extra_forbidden" else None
-        value = err.get("input") if err["type"] != "extra_forbidden" else loc
-        key = ".".join(k for k in (prefix, loc) if k) or None
-        raise UserError(err["msg"], file=file, key=key, value=value,
-                        allowed=allowed) from None
+    return parse_block(model, params, key=prefix, file=file)
 
 
 def sine_embed(xy: torch.Tensor, num_feats: int = 64, range_m: float = 32.0,

@@ -1,4 +1,7 @@
-"""Generating the synthetic world's datasets: content-addressed, resumable, parallel.
+"""The `synthetic` data source: the procedural world's datasets, content-addressed, resumable, parallel.
+
+This is the one module of the data layer that imports the world (`gfexp.world`); everything else
+reads its folders through `gfexp.data.dataset.SampleDataset` (tests/test_layers.py keeps it so).
 
 A dataset is fully determined by its `GeneratorConfig` plus the code that generates it, so the
 folder name is a hash of both: the same config reuses the same folder (never regenerated), a changed
@@ -32,20 +35,23 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from gfexp.configbase import Strict
+from gfexp.configbase import Strict, parse_block
 from gfexp.data.config import DataConfig
-from gfexp.data.dataset import MANIFEST, SampleDataset, encode_sample, manifest_digest
+from gfexp.data.dataset import MANIFEST, encode_sample, manifest_digest
 from gfexp.data.filter import DEFAULT_FILTER_BY_PRESET, SceneFilter, judge_scene, resolve_filter
+from gfexp.data.sources.base import SPLITS, DataSource
 from gfexp.errors import UserError
 from gfexp.io import file_sha256, npz_bytes, read_json, stale_temps, write_atomic, write_json
 from gfexp.progress import progress
+from gfexp.registry import DATASET
 
-SPLITS = ("train", "val", "test")
 # Source files whose content defines what a generated sample is. Editing any of them changes the
-# dataset hash, so a stale cache can never be read as if it were current.
-_CODE_GLOBS = ("world/*.py", "data/contract.py", "data/records.py", "data/dataset.py", "data/synthetic.py", "io.py")
+# dataset hash, so a stale cache can never be read as if it were current (tests/data/test_sources.py
+# checks that every pattern matches and that this module is among them).
+_CODE_GLOBS = ("world/*.py", "data/contract.py", "data/records.py", "data/dataset.py",
+               "data/sources/synthetic.py", "io.py")
 # With a scene filter on, the scorer's code decides which scenes are kept: it joins the hash then.
 _FILTER_CODE_GLOBS = ("data/filter.py", "eval/pdm.py", "eval/collision.py", "eval/comfort.py",
                       "eval/geometry.py", "eval/reference.py", "eval/config.py")
@@ -89,13 +95,19 @@ class GeneratorConfig(Strict):
         return self.scenes * (self.filter.max_attempts_per_scene if self.filter else 1)
 
 
-def code_fingerprint(globs: tuple[str, ...] = _CODE_GLOBS) -> str:
-    package = Path(__file__).resolve().parents[1]
+PACKAGE = Path(__file__).resolve().parents[2]  # the `gfexp` folder
+
+
+def fingerprinted_files(globs: tuple[str, ...] = _CODE_GLOBS, package: Path = PACKAGE) -> list[Path]:
+    """The files under `package` that `globs` name, in hashing order."""
+    return [file for pattern in globs for file in sorted(package.glob(pattern))]
+
+
+def code_fingerprint(globs: tuple[str, ...] = _CODE_GLOBS, package: Path = PACKAGE) -> str:
     h = hashlib.sha256()
-    for pattern in globs:
-        for file in sorted(package.glob(pattern)):
-            h.update(file.name.encode())
-            h.update(file.read_bytes())
+    for file in fingerprinted_files(globs, package):
+        h.update(file.name.encode())
+        h.update(file.read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -117,20 +129,14 @@ def scene_seed(seed: int, split: str, index: int) -> int:
     return int.from_bytes(digest[:4], "little") & 0x7FFFFFFF
 
 
-def _components(cfg: GeneratorConfig):
-    """Validate the world and sensor blocks with their owners' models; errors name the key."""
+def _components(cfg, *, file: str | None = None, prefix: str | None = None):
+    """The world and sensor blocks of `cfg` (a GeneratorConfig or a DataConfig), validated with their
+    owners' models; errors name the key (under `prefix`, `data` for an experiment's block)."""
     from gfexp.world.sample import SensorConfig
     from gfexp.world.scenarios import WorldConfig
 
-    built = []
-    for key, model, values in (("world", WorldConfig, cfg.world), ("sensors", SensorConfig, cfg.sensors)):
-        try:
-            built.append(model(**values))
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            dotted = ".".join([key, *map(str, err["loc"])])
-            raise UserError(err["msg"], key=dotted, value=err.get("input")) from None
-    return built
+    return [parse_block(model, values, key=".".join(filter(None, (prefix, key))), file=file)
+            for key, model, values in (("world", WorldConfig, cfg.world), ("sensors", SensorConfig, cfg.sensors))]
 
 
 def _marker(folder: Path, index: int) -> Path:
@@ -295,7 +301,7 @@ def _write_manifest(folder: Path, cfg: GeneratorConfig, chosen: list[int], tried
         kinds[scene["kind"]] = kinds.get(scene["kind"], 0) + 1
         files.update(scene.get("files") or _hash_files(folder, scene["tokens"]))
         token_scene.update({t: i for t in scene["tokens"]})
-    manifest = {"config": cfg.model_dump(), "code": code_fingerprint(), "tokens": tokens,
+    manifest = {"source": "synthetic", "config": cfg.model_dump(), "code": code_fingerprint(), "tokens": tokens,
                 "scenario_counts": kinds, "filter": None, "complete": True, "files": files,
                 "token_scene": token_scene}
     if cfg.filter is not None:
@@ -387,5 +393,45 @@ def ensure_dataset(cfg: DataConfig, split: str, *, jobs: int | None = None) -> P
     return generate(GeneratorConfig.from_data_config(cfg, split), cfg.root, jobs=jobs, key_prefix="data.")
 
 
-def open_split(cfg: DataConfig, split: str) -> SampleDataset:
-    return SampleDataset(ensure_dataset(cfg, split))
+@DATASET.register("synthetic")
+class SyntheticSource(DataSource):
+    """The procedural driving world, generated on first use and cached on disk."""
+
+    def ensure(self, cfg, split: str) -> Path:
+        return ensure_dataset(cfg, split)
+
+    def dataset_id(self, cfg, split: str) -> str:
+        return dataset_id(GeneratorConfig.from_data_config(cfg, split))
+
+    def repair(self, folder: Path, manifest: dict, scene: int) -> None:
+        repair_scene(folder, manifest, scene)
+
+    def lidar_points(self, dataset, token: str) -> np.ndarray:
+        """Re-cast from the record with the dataset's own sensor config and the record's seed: the
+        very rays and noise behind the sample's LiDAR histogram."""
+        from gfexp.world.sample import SensorConfig, lidar_points
+
+        record = dataset.record(token)
+        sensors = SensorConfig(**dataset.manifest["config"].get("sensors", {}))
+        return lidar_points(record, dataset.preset, sensors=sensors, seed=record.seed)
+
+    def check(self, cfg, *, file: str | None = None) -> None:
+        """`data.world` and `data.sensors` against their owners' models (an unknown key gets a
+        did-you-mean), and every kind of `data.scenario_mix` against the SCENARIO registry."""
+        from gfexp.registry import SCENARIO
+
+        _components(cfg, file=file, prefix="data")
+        for kind, weight in cfg.scenario_mix.items():
+            if kind not in SCENARIO:
+                raise UserError("unknown scenario kind", file=file, key=f"data.scenario_mix.{kind}",
+                                value=kind, allowed=SCENARIO.names())
+            if weight < 0:
+                raise UserError("a scenario weight must be >= 0", file=file,
+                                key=f"data.scenario_mix.{kind}", value=weight)
+        if cfg.scenario_mix and sum(cfg.scenario_mix.values()) <= 0:
+            raise UserError("scenario weights sum to zero", file=file, key="data.scenario_mix",
+                            value=dict(cfg.scenario_mix))
+
+    def train_samples(self, cfg) -> int:
+        """Samples of the train split: its scenes (a filter keeps exactly that many) x tokens each."""
+        return cfg.train_scenes * GeneratorConfig.model_fields["samples_per_scene"].default
