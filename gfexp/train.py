@@ -41,6 +41,7 @@ from gfexp.io import atomic_file, copy_atomic
 from gfexp.models.config import PlannerConfig
 from gfexp.models.planner import Planner, build_planner
 from gfexp.progress import progress
+from gfexp.registry import HEAD
 from gfexp.tracking import TRAIN_LOG, Trackers, open_trackers
 from gfexp.train_config import TrainConfig
 
@@ -418,8 +419,8 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
     val_set = resolve_val(data, val_data)
     if len(dataset) == 0:
         raise UserError("the training split is empty", key="data.train_scenes")
-    k = model_cfg.head.params.get("num_anchors", 20)
-    anchors_t = resolve_anchors(dataset, anchors, k) if model_cfg.head.name == "cascade" else None
+    k = HEAD.get(model_cfg.head.name, key="model.head.name").anchor_count(model_cfg.head.params)
+    anchors_t = resolve_anchors(dataset, anchors, k) if k is not None else None
     seed_everything(train_cfg.seed)
     model = build_planner(model_cfg, preset, anchors=anchors_t).to(device)
     steps_per_epoch = math.ceil(len(dataset) / train_cfg.batch_size)

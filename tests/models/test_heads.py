@@ -232,3 +232,16 @@ def test_head_config_errors_name_the_key():
     with pytest.raises(UserError) as e:
         HEAD.get("mlp").from_config({"num_layers": "x"})
     assert e.value.key == "num_layers"
+
+
+def test_a_head_says_whether_it_uses_anchors_and_how_many():
+    cascade = HEAD.get("cascade")
+    # the default is the Params model's (CascadeHeadParams.num_anchors), not a number the trainer keeps
+    assert cascade.anchor_count({}) == cascade.Params().num_anchors == 20
+    assert cascade.anchor_count({"num_anchors": 7, "stages": 3}) == 7
+    assert HEAD.get("mlp").anchor_count({"num_layers": 2}) is None
+    with pytest.raises(UserError) as e:
+        cascade.anchor_count({"num_anchors": 0}, file="exp.yaml")
+    assert e.value.key == "model.head.params.num_anchors" and e.value.file == "exp.yaml"
+    head = cascade.from_config({"num_anchors": 7}, SPEC)
+    assert head.anchors.shape[0] == cascade.anchor_count({"num_anchors": 7})

@@ -114,7 +114,7 @@ class Head(nn.Module, ABC):
 
     Subclasses set `Params` (a Strict pydantic model of their knobs) and implement `forward` and
     `loss`. `from_config` maps a params dict to constructor keywords; anchors are passed only to
-    heads whose `uses_anchors` is True.
+    heads whose `uses_anchors` is True, and such a head's Params has `num_anchors` (`anchor_count`).
     """
 
     Params: ClassVar[type[Strict]]
@@ -140,6 +140,15 @@ class Head(nn.Module, ABC):
         if cls.uses_anchors:
             knobs["anchors"] = anchors
         return cls(spec, **knobs)
+
+    @classmethod
+    def anchor_count(cls, params: dict[str, Any], *, prefix: str = "model.head.params",
+                     file: str | None = None) -> int | None:
+        """How many trajectory anchors this head needs for `params` (its Params' `num_anchors`, the
+        default applied), None when it uses none: the trainer clusters that many from the data."""
+        if not cls.uses_anchors:
+            return None
+        return parse_params(cls.Params, params or {}, prefix=prefix, file=file).num_anchors
 
     @abstractmethod
     def forward(self, repr: SceneRepr) -> PlannerOutput:
