@@ -338,12 +338,14 @@ def overlay(below: dict, above: dict) -> dict:
 def resolved_dict(cfg: ExperimentConfig) -> dict:
     """The canonical, fully-defaulted plain form of a config (what is hashed and written).
 
-    An absent `planner` block (and `eval.closed_loop`) is left out, so configs without one hash as
-    they did before it existed.
+    An absent `planner` block (and `eval.closed_loop`, and an empty `data.navsim`) is left out, so
+    configs without one hash as they did before it existed.
     """
     out = cfg.model_dump(mode="json")
     if out.get("planner") is None:
         out.pop("planner", None)
+    if not out["data"].get("navsim"):
+        out["data"].pop("navsim", None)
     from gfexp.eval.config import eval_dump
 
     out["eval"] = eval_dump(cfg.eval)

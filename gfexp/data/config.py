@@ -11,6 +11,11 @@ from gfexp.data.filter import SceneFilter
 
 
 class DataConfig(Strict):
+    """Which data, and how much. `source` picks the DATASET entry; the keys from `preset` to
+    `filter` are the synthetic world's, and a source with keys of its own reads them from its own
+    block (`navsim:`), which that source's `check` validates: `data.source: navsim` plus
+    `data.navsim: {...}` is how a sweep switches source."""
+
     source: str = "synthetic"  # DATASET registry name
     preset: Literal["tiny", "small", "paper"] = "tiny"
     root: str = "results/data"  # generated datasets live here, one content-addressed folder each
@@ -25,3 +30,6 @@ class DataConfig(Strict):
     # `none`, `navsim` or {name: navsim, max_score: ...}; unset = the preset's default_filter.
     filter: SceneFilter | None = None
     num_workers: int = Field(0, ge=0, le=MAX_WORKERS)  # loader processes; does not change results
+    # The navsim source's own block (gfexp.data.sources.navsim: its `check` validates the keys).
+    # Empty is left out of the resolved config, so synthetic runs keep their ids.
+    navsim: dict = {}

@@ -147,6 +147,13 @@ def test_synthetic_lidar_points_are_the_points_behind_the_histogram(built):
     assert np.allclose(points, source_of(cfg).lidar_points(ds, ds.tokens[0]))  # seeded: the same rays
 
 
+def test_synthetic_check_refuses_a_navsim_block(tmp_path):
+    cfg = synthetic_config(tmp_path).model_copy(update={"navsim": {"root": "/data/navsim"}})
+    with pytest.raises(UserError) as err:
+        source_of(cfg).check(cfg, file="exp.yaml")
+    assert err.value.key == "data.navsim" and err.value.file == "exp.yaml"
+
+
 def test_synthetic_cache_key_covers_the_code_that_decides_the_bytes():
     files = synthetic.fingerprinted_files()
     for pattern in synthetic._CODE_GLOBS:  # a pattern that matches nothing would hash nothing
@@ -168,3 +175,29 @@ def test_an_edit_of_the_source_module_changes_the_cache_key(tmp_path):
     moved = tmp_path / "data" / "sources" / "synthetic.py"
     moved.write_text(moved.read_text() + "\n# a change\n")
     assert synthetic.code_fingerprint(package=tmp_path) != before
+
+
+# ---- the data block's source switch --------------------------------------------------------------
+
+
+def test_an_empty_navsim_block_leaves_run_ids_as_they_were():
+    from gfexp.config import load_experiment, resolved_dict
+    from gfexp.sweep import run_id
+
+    plain = resolved_dict(load_experiment({}, check_components=False))
+    assert "navsim" not in plain["data"]
+    given = load_experiment({"data": {"source": "navsim", "navsim": {"root": "/data/openscene"}}},
+                            check_components=False)
+    tree = resolved_dict(given)
+    assert tree["data"]["source"] == "navsim" and tree["data"]["navsim"] == {"root": "/data/openscene"}
+    assert run_id(tree) != run_id(plain)
+    # the same block spelled out empty is the plain config, id and all
+    assert run_id(resolved_dict(load_experiment({"data": {"navsim": {}}}, check_components=False))) == run_id(plain)
+
+
+def test_a_navsim_block_under_the_synthetic_source_is_refused_before_launch(tmp_path):
+    from gfexp.config import load_experiment
+
+    with pytest.raises(UserError) as err:
+        load_experiment({"data": {"navsim": {"root": str(tmp_path)}}}, file="exp.yaml")
+    assert err.value.key == "data.navsim" and err.value.file == "exp.yaml"

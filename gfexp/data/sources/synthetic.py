@@ -420,6 +420,9 @@ class SyntheticSource(DataSource):
         did-you-mean), and every kind of `data.scenario_mix` against the SCENARIO registry."""
         from gfexp.registry import SCENARIO
 
+        if cfg.navsim:  # read by the navsim source only: here it would be silently ignored
+            raise UserError("a `data.navsim` block is read by `data.source: navsim` only", file=file,
+                            key="data.navsim", value=sorted(cfg.navsim), allowed=["{} with source synthetic"])
         _components(cfg, file=file, prefix="data")
         for kind, weight in cfg.scenario_mix.items():
             if kind not in SCENARIO:
