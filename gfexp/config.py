@@ -394,12 +394,13 @@ def check_model_params(cfg: ExperimentConfig, *, file: str | None) -> None:
 
 
 def check_anchors(cfg: ExperimentConfig, source: Any, *, file: str | None) -> None:
-    """A head's `num_anchors` cannot exceed the train split's samples (K-means needs one per
-    anchor), where the data source can say how many there will be (`train_samples(data)`)."""
-    head = HEAD.get(cfg.model.head.name, key="model.head.name", file=file)
-    k = head.anchor_count(cfg.model.head.params, file=file) if hasattr(head, "anchor_count") else None
+    """A head's `num_anchors`, where the config sets it, cannot exceed the train split's samples
+    (K-means needs one per anchor), where the data source can say how many there will be
+    (`train_samples(data)`). A default left alone is not checked here: a sweep may list a variant
+    that never trains at that scale (the trainer's `Head.anchor_count` still refuses it then)."""
+    k = cfg.model.head.params.get("num_anchors")
     n = source.train_samples(cfg.data)
-    if k is None or n is None:
+    if not isinstance(k, int) or n is None:
         return
     if k > n:
         raise UserError(f"more anchors than the train split's {n} samples ({cfg.data.train_scenes} scenes) "
