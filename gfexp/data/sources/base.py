@@ -30,7 +30,8 @@ SPLITS = ("train", "val", "test")
 class DataSource(ABC):
     """One kind of data. Methods take the experiment's `data:` block (`gfexp.data.config.DataConfig`).
 
-    Subclasses implement `ensure`; `check`, `train_samples` and `repair` are optional refinements.
+    Subclasses implement `ensure`; `check`, `train_samples`, `repair`, `lidar_points` and
+    `dataset_id` are optional refinements (docs/data.md, "Data sources").
     A folder's manifest names its source (`"source": NAME`), so a damaged file finds its repairer.
     """
 
