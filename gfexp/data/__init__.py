@@ -8,6 +8,14 @@ source module, so training, evaluation, anchors and viz run unchanged on every s
 
 from __future__ import annotations
 
-from gfexp.data.sources.base import SPLITS, DataSource, ensure_split, open_split, source_of
-
 __all__ = ["SPLITS", "DataSource", "ensure_split", "open_split", "source_of"]
+
+
+def __getattr__(name: str):
+    # Lazy (PEP 562): `gfexp.data.config` is read by every command's --help, which must not pay for
+    # torch (the records and the contract import it); the sources load on first use.
+    if name in __all__:
+        from gfexp.data.sources import base
+
+        return getattr(base, name)
+    raise AttributeError(f"module 'gfexp.data' has no attribute {name!r}")
