@@ -41,6 +41,7 @@ from gfexp.io import atomic_file, copy_atomic
 from gfexp.models.config import PlannerConfig
 from gfexp.models.planner import Planner, build_planner
 from gfexp.progress import progress
+from gfexp.registry import HEAD
 from gfexp.tracking import TRAIN_LOG, Trackers, open_trackers
 from gfexp.train_config import TrainConfig
 
@@ -216,9 +217,9 @@ def planner_from_checkpoint(path: str | Path, *, device: str | torch.device = "c
 
 
 def resolve_data(data: Dataset | DataConfig, preset: Preset | None) -> tuple[Dataset, Preset]:
-    """A train Dataset and its preset, from a DataConfig (generated on first use) or a Dataset."""
+    """A train Dataset and its preset, from a DataConfig (its source's split, built on first use) or a Dataset."""
     if isinstance(data, DataConfig):
-        from gfexp.data.synthetic import open_split
+        from gfexp.data import open_split
 
         return open_split(data, "train"), Preset.get(data.preset)
     preset = preset or getattr(data, "preset", None)
@@ -248,7 +249,7 @@ def resolve_val(data, val_data) -> Dataset | None:
     """The validation split scored after every epoch: given, else the DataConfig's val split."""
     if val_data is not None or not isinstance(data, DataConfig):
         return val_data
-    from gfexp.data.synthetic import open_split
+    from gfexp.data import open_split
 
     return open_split(data, "val")
 
@@ -421,10 +422,8 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
     val_set = resolve_val(data, val_data)
     if len(dataset) == 0:
         raise UserError("the training split is empty", key="data.train_scenes")
-    from gfexp.registry import HEAD
-
     head_cls = HEAD.get(model_cfg.head.name, key="model.head.name")
-    k = head_cls.vocabulary_size(model_cfg.head.params)
+    k = head_cls.anchor_count(model_cfg.head.params)
     anchors_t = None if k is None else resolve_anchors(dataset, anchors, k,
                                                         key=f"model.head.params.{head_cls.vocabulary_key}")
     seed_everything(train_cfg.seed)

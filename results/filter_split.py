@@ -17,7 +17,7 @@ import numpy as np
 
 from gfexp.data.dataset import SampleDataset
 from gfexp.data.filter import SceneFilter, constant_velocity_plan, standstill_plan
-from gfexp.data.synthetic import GeneratorConfig, generate
+from gfexp.data.sources.synthetic import GeneratorConfig, generate
 from gfexp.eval.metrics import per_scenario
 from gfexp.eval.pdm import aggregate, score_split
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from gfexp.data.anchors import kmeans_anchors
 from gfexp.data.dataset import SampleDataset
-from gfexp.data.synthetic import GeneratorConfig, generate
+from gfexp.data.sources.synthetic import GeneratorConfig, generate
 from gfexp.eval.candidate_scores import OnlineScores, with_headings
 
 

@@ -106,6 +106,7 @@ def _navsim(args) -> None:
         fx = write_fixture(args.out, scenes=args.scenes, seed=args.seed, preset=args.preset)
         print(f"{fx.root}: {len(fx.records)} scenes; scene filter {fx.scene_filter}")
         return
+    from gfexp.configbase import parse_block
     from gfexp.data.config import DataConfig
     from gfexp.data.sources.navsim.source import NavsimSource
 
@@ -113,7 +114,7 @@ def _navsim(args) -> None:
              "splits": {args.split: {"data_split": args.data_split, "scene_filter": args.scene_filter}},
              "trusted_cache": args.trusted_cache, "max_missing_fraction": args.max_missing_fraction,
              "jobs": args.jobs}
-    cfg = _validated(DataConfig, source="navsim", preset=args.preset, root=args.out, navsim=block)
+    cfg = parse_block(DataConfig, dict(source="navsim", preset=args.preset, root=args.out, navsim=block))
     print(NavsimSource().ensure(cfg, args.split))
 
 
@@ -130,27 +131,15 @@ def parse_mix(text: str) -> dict[str, float]:
 
 def _generate(args, *, root: str | None = None) -> Path:
     """The dataset `args` describe, generated under `root` (default `args.out`) unless cached."""
-    from gfexp.data.synthetic import GeneratorConfig, generate
-    from gfexp.world.scenarios import sample_kinds  # noqa: F401  (fail early if the world is missing)
+    from gfexp.configbase import parse_block
+    from gfexp.data.sources.synthetic import GeneratorConfig, generate  # the world's generator, with its flags
 
     chosen = getattr(args, "filter", "default")
     flt = {} if chosen == "default" else {"filter": chosen}
-    cfg = _validated(GeneratorConfig, preset=args.preset, split=args.split, scenes=args.scenes, seed=args.seed,
-                     samples_per_scene=args.samples_per_scene, scenario_mix=parse_mix(args.mix), **flt)
+    cfg = parse_block(GeneratorConfig, dict(preset=args.preset, split=args.split, scenes=args.scenes, seed=args.seed,
+                                            samples_per_scene=args.samples_per_scene,
+                                            scenario_mix=parse_mix(args.mix), **flt))
     return generate(cfg, root or args.out, jobs=args.jobs)
-
-
-def _validated(model, **values):
-    from pydantic import ValidationError
-
-    try:
-        return model(**values)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        key = ".".join(map(str, err["loc"]))
-        allowed = err.get("ctx", {}).get("expected")
-        raise UserError(err["msg"], key=key, value=err.get("input"),
-                        details=f"allowed: {allowed}" if allowed else None) from None
 
 
 def find_token(token: str, data: str | Path):
@@ -166,7 +155,7 @@ def find_token(token: str, data: str | Path):
 
 
 def _show(token: str, data, output: str) -> None:
-    from gfexp.world.show import draw_sample
+    from gfexp.viz.show import draw_sample
 
     ds = find_token(token, data)
     feats, targs = ds[ds.index_of(token)]

@@ -1,15 +1,15 @@
 """Reading a generated dataset: a torch `Dataset` of (Features, Targets) plus scene records.
 
-On-disk layout of one dataset folder (written by `gfexp.data.synthetic`):
+On-disk layout of one dataset folder (written by a data source, `gfexp.data.sources`):
 
     <root>/<preset>-<split>-<hash>/
-        manifest.json         generator config, token list, `complete` flag
+        manifest.json         source name, its config, token list, `complete` flag
         samples/<token>.npz   the tensors of one sample (compact dtypes, see `encode_sample`)
         records/<token>.npz   its SceneRecord (map, agents over time, lights, expert log, route)
         anchors.npy           K-means trajectory vocabulary [K, 8, 2] (train splits, `gfexp data anchors`)
 
 Every file a manifest lists (`files`: sha256 and size) is checked as it is read; one that differs is
-generated again with its scene (`gfexp.data.synthetic.repair_scene`), and one that still differs is
+written again with its scene by the source that wrote it (`DataSource.repair`), and one that still differs is
 a UserError naming it. A folder from before manifests recorded hashes is read unchecked, except
 that its tokens must not repeat and an unreadable file is an error naming it.
 """
@@ -72,6 +72,20 @@ def manifest_digest(manifest: dict) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
+def manifest_problem(manifest) -> str | None:
+    """Why a manifest cannot be trusted (None when its digest, tokens and files agree)."""
+    if not isinstance(manifest, dict) or not manifest.get("complete"):
+        return "missing, not JSON or not complete"
+    if manifest.get("digest") != manifest_digest(manifest):
+        return "its content does not match its digest (edited or damaged)"
+    tokens = manifest.get("tokens")
+    if not isinstance(tokens, list) or len(set(map(str, tokens))) != len(tokens):
+        return "its token list repeats a token"
+    files, scenes = manifest.get("files") or {}, manifest.get("token_scene") or {}
+    missing = [t for t in tokens if t not in scenes or f"samples/{t}.npz" not in files]
+    return f"token {missing[0]!r} has no recorded files" if missing else None
+
+
 def read_manifest(path: Path) -> dict:
     file = Path(path) / MANIFEST
     if not file.exists():
@@ -120,14 +134,9 @@ class SampleDataset(Dataset):
         data = self._bytes(rel)
         expected = self._files.get(rel)
         if expected is not None and hashlib.sha256(data).hexdigest() != expected[0]:
-            if self.manifest.get("source") == "navsim":  # converted, not generated: convert it again
-                from gfexp.data.sources.navsim.source import repair_token
+            from gfexp.data.sources.base import repair  # the source named in the manifest rewrites it
 
-                repair_token(self.path, self.manifest, Path(rel).stem)
-            else:
-                from gfexp.data.synthetic import repair_scene
-
-                repair_scene(self.path, self.manifest, self.manifest["token_scene"][Path(rel).stem])
+            repair(self.path, self.manifest, self.manifest["token_scene"][Path(rel).stem])
             data = self._bytes(rel)
         if not zipfile.is_zipfile(io.BytesIO(data)):
             raise UserError("damaged dataset file (not an .npz archive); delete the dataset folder to "

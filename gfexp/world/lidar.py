@@ -20,7 +20,7 @@ from pydantic import Field, model_validator
 from gfexp.configbase import Strict, cite
 from gfexp.data.contract import LIDAR_HIST_MAX, LIDAR_RANGE_M, LIDAR_SPLIT_HEIGHT_M, Preset
 from gfexp.errors import UserError
-from gfexp.world.raster import expand_rects
+from gfexp.data.raster import expand_rects
 from gfexp.data.records import PACIFICA, box_corners, wrap_angle
 
 

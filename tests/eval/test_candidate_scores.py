@@ -11,7 +11,7 @@ import torch
 
 from gfexp.configbase import Component
 from gfexp.data.dataset import SampleDataset
-from gfexp.data.synthetic import GeneratorConfig, generate
+from gfexp.data.sources.synthetic import GeneratorConfig, generate
 from gfexp.eval import candidate_scores as cs
 from gfexp.eval.candidate_scores import OfflineScores, OnlineScores, record_lookup, vocabulary_scores, with_headings
 from gfexp.eval.config import ReferenceConfig, ScorerConfig

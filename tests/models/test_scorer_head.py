@@ -149,9 +149,9 @@ def test_unbound_head_says_where_targets_come_from():
 
 
 def test_trainer_clusters_num_proposals_anchors():
-    assert HEAD.get("scorer").vocabulary_size({"num_proposals": 32}) == 32
-    assert HEAD.get("scorer").vocabulary_size({}) == 64
-    assert HEAD.get("cascade").vocabulary_size({}) == 20 and HEAD.get("mlp").vocabulary_size({}) is None
+    assert HEAD.get("scorer").anchor_count({"num_proposals": 32}) == 32
+    assert HEAD.get("scorer").anchor_count({}) == 64
+    assert HEAD.get("cascade").anchor_count({}) == 20 and HEAD.get("mlp").anchor_count({}) is None
 
 
 def test_too_few_samples_for_the_vocabulary_names_num_proposals(tmp_path):

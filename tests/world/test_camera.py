@@ -7,7 +7,7 @@ from gfexp.world.camera import (
     render_cameras, rig_rays,
 )
 from gfexp.data.contract import Grid
-from gfexp.world.raster import SURFACES
+from gfexp.data.raster import SURFACES
 from gfexp.data.records import AgentType
 
 HW = (96, 160)

@@ -3,11 +3,11 @@ import shapely
 
 from gfexp.data.contract import Grid, Preset, bev_grid
 from gfexp.data.records import AgentType
-from gfexp.world.raster import (
+from gfexp.data.raster import (
     CLASS, EgoScene, expand_rects, polygon_edges, polyline_mask, segments,
     semantic_bev, winding_mask,
 )
-from gfexp.world.sample import BOX_CLASS
+from gfexp.data.targets import BOX_CLASS
 
 PAPER = Preset.get("paper")
 

@@ -6,13 +6,14 @@ import torch
 from gfexp.data.contract import Preset
 from gfexp.errors import UserError
 from gfexp.world.camera import CameraRig, lidar2img
-from gfexp.world.raster import CLASS
+from gfexp.data.raster import CLASS
 from gfexp.data.records import (
     CURRENT_INDEX, EGO_STATE_DIM, NUM_STEPS, AgentType, Ego, Lane, MapRecord, SceneRecord, ego_to_world,
 )
 from gfexp.world.lidar import lidar_histogram
-from gfexp.world.sample import SensorConfig, build_sample, lidar_points, offset_polyline
-from gfexp.world.show import draw_sample
+from gfexp.data.targets import offset_polyline
+from gfexp.world.sample import SensorConfig, build_sample, lidar_points
+from gfexp.viz.show import draw_sample
 
 TINY, PAPER = Preset.get("tiny"), Preset.get("paper")
 HEADING = 0.6  # the ego drives along this world heading, so every target needs the frame change

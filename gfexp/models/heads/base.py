@@ -18,28 +18,17 @@ from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
 import torch
-from pydantic import ValidationError
 from torch import nn
 
-from gfexp.configbase import Strict
+from gfexp.configbase import Strict, parse_block
 from gfexp.data.contract import STATUS_DIM, Targets
-from gfexp.errors import UserError
 from gfexp.models.repr import PlannerOutput, ReprSpec, SceneRepr
 
 
 def parse_params(model: type[Strict], params: dict[str, Any], *, prefix: str,
                  file: str | None = None) -> Strict:
     """Validate a params dict against `model`; errors name the dotted key, the value and the choices."""
-    try:
-        return model(**params)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"])
-        allowed = sorted(model.model_fields) if err["type"] == "extra_forbidden" else None
-        value = err.get("input") if err["type"] != "extra_forbidden" else loc
-        key = ".".join(k for k in (prefix, loc) if k) or None
-        raise UserError(err["msg"], file=file, key=key, value=value,
-                        allowed=allowed) from None
+    return parse_block(model, params, key=prefix, file=file)
 
 
 def sine_embed(xy: torch.Tensor, num_feats: int = 64, range_m: float = 32.0,
@@ -125,12 +114,12 @@ class Head(nn.Module, ABC):
 
     Subclasses set `Params` (a Strict pydantic model of their knobs) and implement `forward` and
     `loss`. `from_config` maps a params dict to constructor keywords; anchors are passed only to
-    heads whose `uses_anchors` is True.
+    heads whose `uses_anchors` is True; such a head's Params field `vocabulary_key` says how many (`anchor_count`).
     """
 
     Params: ClassVar[type[Strict]]
     uses_anchors: ClassVar[bool] = False
-    vocabulary_key: ClassVar[str] = "num_anchors"  # the param that sets `vocabulary_size` (errors name it)
+    vocabulary_key: ClassVar[str] = "num_anchors"  # the Params field `anchor_count` reads (errors name it)
 
     def __init__(self, spec: ReprSpec):
         super().__init__()
@@ -154,10 +143,13 @@ class Head(nn.Module, ABC):
         return cls(spec, **knobs)
 
     @classmethod
-    def vocabulary_size(cls, params: dict[str, Any]) -> int | None:
-        """How many anchor trajectories the trainer should cluster for this head (None: it takes none).
-        The cascade reads `num_anchors`; a head naming them otherwise overrides this."""
-        return int((params or {}).get(cls.vocabulary_key, 20)) if cls.uses_anchors else None
+    def anchor_count(cls, params: dict[str, Any], *, prefix: str = "model.head.params",
+                     file: str | None = None) -> int | None:
+        """How many trajectory anchors this head needs for `params` (its Params' `vocabulary_key`,
+        the default applied), None when it uses none: the trainer clusters that many from the data."""
+        if not cls.uses_anchors:
+            return None
+        return getattr(parse_params(cls.Params, params or {}, prefix=prefix, file=file), cls.vocabulary_key)
 
     def bind_data(self, datasets, **scorer) -> None:
         """Trainer hook, called once before training with the train (and val) datasets: a head whose

@@ -149,11 +149,6 @@ class ScorerHead(Head):
         self.score_source = None  # a ScoreSource: bind_data or a test sets it
         self._scalars: dict[str, float] = {}
 
-    @classmethod
-    def vocabulary_size(cls, params) -> int:
-        """The train split's K-means vocabulary has `num_proposals` trajectories (both modes start from it)."""
-        return int((params or {}).get("num_proposals", ScorerHeadParams.model_fields["num_proposals"].default))
-
     # ---- forward ---------------------------------------------------------------------------
 
     def forward(self, repr: SceneRepr) -> PlannerOutput:

@@ -22,8 +22,8 @@ at 4 px/m, the paper preset).
 status: driving_command one-hot (4), ego_dynamic_state[:2] (vx, vy), [2:4] (ax, ay) of the
 current frame (TransFuser's status_feature).
 
-Targets come from the scene record with the world's own code (`gfexp.world.sample`,
-`gfexp.world.raster`), so a NAVSIM scene and a synthetic one have one definition of trajectory,
+Targets come from the scene record with the one target code every source shares (`gfexp.data.targets`,
+`gfexp.data.raster`), so a NAVSIM scene and a synthetic one have one definition of trajectory,
 semantic BEV and agent boxes.
 """
 
@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from gfexp.data.contract import LIDAR_HIST_MAX, LIDAR_RANGE_M, LIDAR_SPLIT_HEIGHT_M, VIEWS, Features, Preset, \
-    Targets, bev_grid, status_vector
+    Targets, status_vector
 from gfexp.data.records import SceneRecord
 
 MAX_HEIGHT_LIDAR_M = 100.0  # TransfuserConfig.max_height_lidar
@@ -123,21 +123,10 @@ def features(frame: dict, images: dict[str, np.ndarray], points: np.ndarray, pre
 
 
 def targets(record: SceneRecord, preset: Preset) -> Targets:
-    """Trajectory, semantic BEV and agent boxes of the record, as the synthetic world makes them."""
-    from gfexp.world.raster import semantic_bev
-    from gfexp.world.sample import BOX_CLASS, agent_targets, ego_scene, trajectory_target
+    """Trajectory, semantic BEV and agent boxes of the record, as every source makes them."""
+    from gfexp.data.targets import build_targets
 
-    grid = bev_grid(preset)
-    r = LIDAR_RANGE_M
-    scene = ego_scene(record, window=(-r, -r, r, r))
-    agents, mask = agent_targets(scene.boxes, scene.box_types, preset.num_agents)
-    return Targets(
-        trajectory=torch.from_numpy(trajectory_target(record)),
-        bev_semantic=torch.from_numpy(semantic_bev(scene, grid, BOX_CLASS)),
-        agents=torch.from_numpy(agents),
-        agents_mask=torch.from_numpy(mask),
-        token=record.token,
-    )
+    return build_targets(record, preset)
 
 
 def cache_features(cache_feat: dict, cache_targ: dict, token: str, camera: torch.Tensor,

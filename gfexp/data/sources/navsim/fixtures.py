@@ -71,7 +71,7 @@ def write_fixture(root: str | Path, *, scenes: int = 2, seed: int = 0, preset: s
                   kinds=DEFAULT_KINDS, cache: bool = True) -> Fixture:
     """Write `scenes` episodes (2 tokens each) of the world under `root`; returns what was written
     and the world's own records and samples, to compare against."""
-    from gfexp.data.synthetic import scene_seed
+    from gfexp.data.sources.synthetic import scene_seed
     from gfexp.world.sample import build_sample
     from gfexp.world.scenarios import generate_episode
 
@@ -130,7 +130,7 @@ def _frames(records: list[SceneRecord], log: str, location: str, ids: dict, hw) 
 
 
 def _frame(rec: SceneRecord, idx: int, f: int, token: str, log: str, location: str, ids: dict, hw) -> dict:
-    from gfexp.world.sample import BOX_HEIGHT_M
+    from gfexp.data.targets import BOX_HEIGHT_M
 
     s = rec.ego_log[idx]
     x, y, yaw = s[Ego.X] + UTM_ORIGIN[0], s[Ego.Y] + UTM_ORIGIN[1], s[Ego.HEADING]

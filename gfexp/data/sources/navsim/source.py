@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, ValidationError
+from pydantic import Field
 
 from gfexp.configbase import Strict
 from gfexp.data.sources.base import DataSource
@@ -75,7 +75,7 @@ class NavsimConfig(Strict):
 
 
 _CODE = ("data/sources/navsim/*.py", "data/contract.py", "data/records.py", "data/dataset.py", "io.py",
-         "world/sample.py", "world/raster.py")
+         "data/targets.py", "data/raster.py")
 
 
 def require_extra() -> None:
@@ -90,16 +90,13 @@ def require_extra() -> None:
 
 
 def navsim_config(cfg, *, file: str | None = None) -> NavsimConfig:
-    from gfexp.config import user_error_from
+    from gfexp.configbase import parse_block
 
     block = getattr(cfg, "navsim", None) or {}
     if not block:
         raise UserError("data.source navsim needs a data.navsim block (logs, sensor_blobs, maps, splits)",
                         file=file, key="data.navsim", details=EXPECTED_TREE)
-    try:
-        return NavsimConfig.model_validate(block)
-    except ValidationError as exc:
-        raise user_error_from(exc, NavsimConfig, file=file, prefix=["data", "navsim"]) from None
+    return parse_block(NavsimConfig, block, key="data.navsim", file=file)
 
 
 def check_roots(nc: NavsimConfig, split: str | None = None, *, file: str | None = None) -> None:
@@ -135,6 +132,13 @@ class NavsimSource(DataSource):
                             allowed=sorted(nc.splits))
         self.check(cfg)
         return convert(nc, cfg.preset, split, cfg.root)
+
+    def repair(self, folder: Path, manifest: dict, scene: int) -> None:
+        """Convert the token of `scene` again (each NAVSIM token is its own scene in the manifest)."""
+        token = next((t for t, i in manifest["token_scene"].items() if i == scene), None)
+        if token is None:
+            raise UserError(f"the manifest has no token for scene {scene}", file=str(Path(folder) / "manifest.json"))
+        repair_token(folder, manifest, token)
 
 
 # ---- conversion ----------------------------------------------------------------------------------
@@ -190,9 +194,8 @@ def convert(nc: NavsimConfig, preset: str, split: str, root: str | Path, *, quie
     """Build (or reuse, or finish) the dataset folder of one split; returns it."""
     import io
 
-    from gfexp.data.dataset import MANIFEST, manifest_digest
+    from gfexp.data.dataset import MANIFEST, manifest_digest, manifest_problem
     from gfexp.data.sources.navsim.formats import load_scene_filter
-    from gfexp.data.synthetic import manifest_problem
     from gfexp.io import read_json, stale_temps, write_json
     from gfexp.progress import progress
 
