@@ -2,8 +2,10 @@
 
     gfexp table sweeps/smoke.yaml                       # markdown on stdout
     gfexp table sweeps/table4.yaml --format latex --out results/table4.tex
+    gfexp table sweeps/table6_fusion.yaml data.source=navsim "data.navsim={...}"   # as it was run
 
-Nothing runs: the sweep is expanded only to find its run ids (component names are not checked, so
+`KEY=VALUE` items are the ones the sweep was run with (`gfexp run SWEEP KEY=VALUE ...`): they are
+part of every run's id. Nothing runs: the sweep is expanded only to find its run ids (component names are not checked, so
 a store copied from a cluster renders without the cluster's plugins installed). A damaged run
 (gfexp.store.Store.problems) is left out of its cell and listed, on stderr too.
 """
@@ -14,8 +16,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from gfexp.report.table import FORMATS, build_table, damage_lines, render
 from gfexp.io import write_atomic
+from gfexp.overrides import add_argument as add_override_argument
+from gfexp.report.table import FORMATS, build_table, damage_lines, render
 from gfexp.store import Store
 from gfexp.sweep import MAX_RUNS, load_sweep
 
@@ -27,10 +30,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", help="write to this file instead of stdout")
     parser.add_argument("--max-runs", type=int, default=MAX_RUNS,
                         help=f"refuse a sweep that expands to more runs (default {MAX_RUNS})")
+    add_override_argument(parser, what="every run, as the sweep was run")
 
 
 def main(args: argparse.Namespace) -> int:
-    sweep = load_sweep(args.sweep, check_components=False, max_runs=args.max_runs)
+    sweep = load_sweep(args.sweep, check_components=False, max_runs=args.max_runs, overrides=args.overrides)
     store = Store(args.store or sweep.spec.store)
     table = build_table(sweep, store)
     text = render(table, args.format)

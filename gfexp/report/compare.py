@@ -17,6 +17,7 @@ import argparse
 import json
 
 from gfexp.errors import UserError
+from gfexp.overrides import add_argument as add_override_argument
 from gfexp.report.significance import (LEVEL, REPLICATES, SEED, Bootstrap, RowScores, compare_rows,
                                        row_scores, score_columns)
 from gfexp.store import Store
@@ -36,12 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead")
     parser.add_argument("--max-runs", type=int, default=MAX_RUNS,
                         help=f"refuse a sweep that expands to more runs (default {MAX_RUNS})")
+    add_override_argument(parser, what="every run, as the sweep was run (`gfexp run SWEEP KEY=VALUE ...`)")
 
 
 def main(args: argparse.Namespace) -> int:
     if args.replicates < 1:
         raise UserError("needs at least one replicate", key="--replicates", value=args.replicates)
-    sweep = load_sweep(args.sweep, check_components=False, max_runs=args.max_runs)
+    sweep = load_sweep(args.sweep, check_components=False, max_runs=args.max_runs, overrides=args.overrides)
     store = Store(args.store or sweep.spec.store)
     _, col_axes = table_axes(sweep.spec, sweep.axes)
     groups = [args.group] if args.group is not None else list(

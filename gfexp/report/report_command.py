@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 
+from gfexp.overrides import add_argument as add_override_argument
 from gfexp.sweep import MAX_RUNS
 
 DEFAULT_WORST = 2
@@ -33,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda if available)")
     parser.add_argument("--max-runs", type=int, default=MAX_RUNS,
                         help=f"refuse a sweep that expands to more runs (default {MAX_RUNS})")
+    add_override_argument(parser, what="every run, as the sweep was run (`gfexp run SWEEP KEY=VALUE ...`)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -41,7 +43,7 @@ def main(args: argparse.Namespace) -> int:
     from gfexp.sweep import load_sweep
 
     check_out(args.out)
-    sweep = load_sweep(args.sweep, check_components=False, max_runs=args.max_runs)
+    sweep = load_sweep(args.sweep, check_components=False, max_runs=args.max_runs, overrides=args.overrides)
     store = Store(args.store or sweep.spec.store)
     report = build_report(sweep, store, run=args.run, worst=args.worst, device=args.device)
     paths = write_report(report, args.out)

@@ -183,3 +183,27 @@ def test_label_table_builds_per_kind_and_failure_names():
     assert (metric_label("fail/nc").text, metric_label("fail/nc").goal) == ("NC failures", "min")
     assert (metric_label("scenes/merge").text, metric_label("scenes/merge").goal) == ("scenes/merge", None)
     assert metric_label("params_m").goal is None and metric_label("flops_g").text == "FLOPs (G)"
+
+
+def test_table_and_compare_read_the_runs_of_a_sweep_run_with_overrides(write_sweep, tmp_path, capsys):
+    """`gfexp run SWEEP KEY=VALUE` gives its runs other ids: the table and compare find them only
+    when given the same KEY=VALUE (e.g. a paper sweep run on NAVSIM data)."""
+    path = write_sweep(SPEC)
+    over = ["train.lr=0.002"]
+    sweep, store = load_sweep(path, overrides=over), Store(tmp_path / "store")
+    assert not {r.id for r in sweep.runs} & {r.id for r in load_sweep(path).runs}
+    for run in sweep.runs:
+        store.prepare(run.id, run.config)
+        score = 80.0 if run.axes["variant"] == "flatten" else 85.0
+        write_json(store.run_dir(run.id) / "metrics.json", {"epdms": score, "collisions": 1.0})
+        write_atomic(store.run_dir(run.id) / "scenes.csv", "token,epdms,collisions\n" + "".join(
+            f"t{i},{score + i},1.0\n" for i in range(3)))
+        write_json(store.run_dir(run.id) / "status.json", {"state": "done", "attempts": 1})
+    table = ["table", str(path), "--format", "csv", "--store", str(store.root)]
+    assert cli(table + over) == 0
+    assert "gaussian,mlp,epdms,EPDMS ↑,85.0,0.0,2,85.0,EPDMS ↑ (paper)" in capsys.readouterr().out.splitlines()
+    assert cli(table) == 0  # without them: the sweep's own runs, none of which ran
+    assert "gaussian,mlp,epdms,EPDMS ↑,,,0,85.0,EPDMS ↑ (paper)" in capsys.readouterr().out.splitlines()
+    assert cli(["compare", str(path), "gaussian", "flatten", "--group", "mlp", "--store", str(store.root)]
+               + over) == 0
+    assert capsys.readouterr().out.startswith("gaussian - flatten [mlp], epdms: +5.0000")
