@@ -114,8 +114,11 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _evaluate(sweep: Sweep, store: Store) -> list[str]:
-    """The `evals:` axes' evaluations of the finished runs (torch is imported only when there are)."""
-    if not any(r.evaluation is not None for r in sweep.evaluated):
+    """The evaluations the table shows that are not recorded under today's definition: the `evals:`
+    axes' levels, and runs evaluated by an older scorer (torch is imported only when there are)."""
+    from gfexp.eval.records import stale_evaluations
+
+    if not stale_evaluations(sweep, store):
         return []
     from gfexp.eval.commands import evaluate_sweep
 

@@ -113,7 +113,7 @@ def load_table(path: Path, store_root: Path | None) -> TableRuns:
         status, env = read(d / "status.json"), read(d / "env.json")
         label = " / ".join(p for p in (axes_label(run, rows), axes_label(run, cols)) if p)
         state = status.get("state", "not started")
-        if state == "done" and run.evaluation is not None and evaluation_dir(store, run) is None:
+        if state == "done" and evaluation_dir(store, run) is None:
             state = "trained, evaluation not recorded"  # `gfexp run` records it
         table.runs.append(RunInfo(run.id, label, run.axes["seed"], state,
                                   status.get("duration_s"), (env.get("git_commit") or "")[:7] or None,

@@ -41,6 +41,7 @@ def head_commit() -> str:
 
 
 def load_runs(sweep_file: str, store_root: Path):
+    from gfexp.eval.records import run_metrics
     from gfexp.store import Store
     from gfexp.sweep import load_sweep
 
@@ -53,8 +54,11 @@ def load_runs(sweep_file: str, store_root: Path):
         rec = {"id": run.id, "axes": run.axes, "seed": run.config["seed"], "state": status.get("state", "new"),
                "status": status, "dir": d}
         if rec["state"] == "done":
-            rec["metrics"] = json.loads((d / "metrics.json").read_text())
+            # the evaluation under today's scorer (gfexp.eval.records), not the one made at training
+            rec["metrics"] = run_metrics(store, run)
             rec["env"] = json.loads((d / "env.json").read_text()) if (d / "env.json").is_file() else {}
+            if not rec["metrics"]:
+                rec["state"] = "trained, evaluation not recorded"  # `gfexp run SWEEP` records it
         rows[(run.axes["variant"], run.axes.get("head", "mlp"))].append(rec)
     return sweep, rows
 

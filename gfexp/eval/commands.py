@@ -143,17 +143,17 @@ def _record(run_dir, records_root, defn: dict, produce) -> tuple[dict[str, float
 
 
 def evaluate_sweep(sweep, store, *, device: str | None = None) -> list[str]:
-    """Record every evaluation a sweep's `evals:` axes ask of its finished runs that is not recorded
-    yet (`gfexp run` calls this after training). Returns one error line per evaluation that failed."""
+    """Record every evaluation a sweep's table shows of its finished runs that is not recorded under
+    today's definition (its `evals:` levels; a run's own evaluation made by an older scorer), as
+    `gfexp run` does after training. Returns one error line per evaluation that failed."""
     from gfexp.config import load_experiment
 
-    todo = [r for r in sweep.evaluated if r.evaluation is not None and store.run_dir(r.id).is_dir()
-            and store.state(r.id) == "done" and records.evaluation_dir(store, r) is None]
+    todo = records.stale_evaluations(sweep, store)
     errors = []
     for i, run in enumerate(todo):
         label = ", ".join(f"{k}={v}" for k, v in run.axes.items())
         print(f"evaluating {run.id} [{label}] ({i + 1}/{len(todo)})", flush=True)
-        cfg = load_experiment({**run.config, "eval": run.evaluation}, check_components=False)
+        cfg = load_experiment({**run.config, "eval": records.shown_evaluation(run)}, check_components=False)
         try:
             record_run(cfg, store.run_dir(run.id), device=device)
         except Exception as exc:  # noqa: BLE001 - one failed evaluation must not stop the others

@@ -18,8 +18,11 @@ fix gives every run a new record beside its old one instead of mixing two scorer
 written into a hidden staging folder and renamed into place in one step, so `eval/<key>/` is
 complete or absent; an existing record is returned as it is, never recomputed over.
 
-Stores from before records (no `eval.json` at the root, no `eval/`) stay readable: their root
-metrics are the evaluation as trained. This module is torch-free (tables and the significance
+A table shows only evaluations under today's definition: a run whose own evaluation was made by an
+older scorer (or before runs recorded their definition: no `eval.json` at the root, but a
+checkpoint or a baseline planner to evaluate again) keeps its files, and `gfexp run SWEEP`
+evaluates it once more into `eval/<key>/` (`stale_evaluations`; nothing retrains), so one table
+never mixes two scorers. A run with neither definition nor checkpoint shows its root metrics. This module is torch-free (tables and the significance
 bootstrap read it).
 """
 
@@ -179,14 +182,33 @@ def evaluation_key(run_dir: str | Path, resolved: dict) -> str:
     return record_key(definition(resolved, checkpoint=digest))
 
 
+def shown_evaluation(run) -> dict:
+    """The resolved `eval:` block a table row shows: its `evals:` level, else the run's own."""
+    evaluation = getattr(run, "evaluation", None)
+    return run.config["eval"] if evaluation is None else evaluation
+
+
 def evaluation_dir(store, run) -> Path | None:
-    """Where the evaluation a table row shows lives: the run folder for its own evaluation as
-    trained (`run.evaluation` None), else its record under `eval/`; None if not recorded (yet)."""
+    """Where the evaluation a table row shows lives under today's definition (scorer version
+    included): the run folder when that is its own evaluation as trained, else its record under
+    `eval/`; None if not recorded (yet): a run evaluated by an older scorer, or trained before runs
+    recorded their definition, is evaluated again by `gfexp run` (`stale_evaluations`)."""
     run_dir = store.run_dir(run.id)
-    if getattr(run, "evaluation", None) is None:
-        return run_dir
-    key = evaluation_key(run_dir, {**run.config, "eval": run.evaluation})
-    return find(run_dir, key)
+    if getattr(run, "evaluation", None) is None and as_trained(run_dir) is None and not reevaluable(run_dir, run):
+        return run_dir  # a job that records no definition and cannot be evaluated again (test jobs)
+    return find(run_dir, evaluation_key(run_dir, {**run.config, "eval": shown_evaluation(run)}))
+
+
+def reevaluable(run_dir: Path, run) -> bool:
+    """Whether a run can be evaluated again: it left a checkpoint, or it is a baseline planner's."""
+    return (Path(run_dir) / "checkpoint.pt").is_file() or bool(run.config.get("planner"))
+
+
+def stale_evaluations(sweep, store) -> list:
+    """The (run, evaluation) pairs of a sweep whose run is done but whose evaluation is not recorded
+    under today's definition: what `gfexp run` records after training (nothing retrains)."""
+    return [r for r in sweep.evaluated if store.run_dir(r.id).is_dir() and store.state(r.id) == "done"
+            and evaluation_dir(store, r) is None]
 
 
 def run_metrics(store, run) -> dict:
@@ -212,7 +234,7 @@ def damage(store, run) -> list[str]:
     if not store.run_dir(run.id).is_dir():
         return []
     out = store.problems(run.id)
-    if out or store.state(run.id) != "done" or getattr(run, "evaluation", None) is None:
+    if out or store.state(run.id) != "done":
         return out
     where = evaluation_dir(store, run)
     bad = None if where is None else metrics_problem(read_json(where / METRICS_JSON))
