@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gfexp.eval.config import SCORER_VERSION
+
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP = "sweeps/learning_small.yaml"
 BACKENDS = ("flatten", "bev", "gaussian")
@@ -222,7 +224,10 @@ def render(sweep, rows, out_dir: Path, before=None) -> str:
         f"{head_commit()}; machine: {', '.join(sorted(hosts)) or '-'}, "
         "2 cores, no GPU; wall time per run (data generation excluded: the datasets were generated once, "
         "before the sweep) in the table. EPDMS and PDMS in percent, mean ± sample std over the finished seeds; "
-        "floor margin = EPDMS minus the best of standstill, constant velocity and the ego-status MLP.", "",
+        "floor margin = EPDMS minus the best of standstill, constant velocity and the ego-status MLP. "
+        f"Every figure is an evaluation by scorer {SCORER_VERSION} (`gfexp.eval.records`: runs trained earlier "
+        "were evaluated again; nothing retrained), which no longer lets the human filter forgive EC, as NAVSIM: "
+        "that lowered every EPDMS on this page by 3.0 to 4.2 points but constant velocity's (13.1 either way).", "",
         *lines, "",
         "EPDMS per scenario kind (percent, mean over the finished seeds):", "", *per_kind(rows), "",
         *([f"Before the issue-8 fixes of the mlp head (`status_to_trajectory`, `xy_scale_m: 10`) and of every "
