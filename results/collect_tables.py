@@ -81,7 +81,10 @@ def head_commit() -> str:
         return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
 
     commit = git("rev-parse", "--short", "HEAD") or "unknown"
-    return commit + (" (with uncommitted changes)" if git("status", "--porcelain", "--untracked-files=no") else "")
+    # rendered pages under results/ are this script's output, not code that renders them
+    code = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results/**/*.md",
+               ":(exclude)results/*.md", ":(exclude)results/**/*.tex", ":(exclude)results/learning/*")
+    return commit + (" (with uncommitted changes)" if code else "")
 
 
 def read(path: Path) -> dict:
