@@ -4,7 +4,7 @@
     for o in found: print(o.a, o.b, o.verdict)   # 'holds', 'reversed, inside the noise', ...
 
 For every two rows of a table that the paper gives a number on the headline metric (EPDMS, else
-PDMS, else the table's first metric), in each column group: the paper's order (A at least as good
+PDMS, else the table's first metric; the first of them the paper has), in each column group: the paper's order (A at least as good
 as B) against ours, A minus B in the table's units with its 95 % interval (significance.py, seed 0,
 2000 replicates: the tables' own numbers). An ordering *holds* when our interval lies on the
 paper's side of 0, is *reversed* when it lies on the other, and is *inside the noise* when it
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from gfexp.errors import UserError
 from gfexp.report.significance import Bootstrap, compare_rows, row_scores
-from gfexp.report.table import build_table
+from gfexp.report.table import _paper, build_table
 from gfexp.store import Store
 from gfexp.sweep import Sweep
 
@@ -60,10 +60,15 @@ class Ordering:
 
 
 def headline(sweep: Sweep) -> str:
-    """The metric an agreement is judged on: EPDMS, else PDMS, else the table's first metric."""
+    """The metric an agreement is judged on: EPDMS, else PDMS, else the table's first metric, taking
+    the first of those the paper gives a number on (Table 3 has DS, not EPDMS)."""
     spec = sweep.spec.table
     shown = spec.metrics or [m.name for m in sweep.spec.metrics]
-    return next((m for m in HEADLINES if m in shown), shown[0])
+    ordered = [m for m in HEADLINES if m in shown] + [m for m in shown if m not in HEADLINES]
+    papered = set()
+    if spec.paper is not None:
+        papered = {m for numbers in _paper(spec.paper, sweep.file).values() for m in numbers}
+    return next((m for m in ordered if m in papered), ordered[0])
 
 
 def orderings(sweep: Sweep, store: Store, metric: str | None = None) -> list[Ordering]:

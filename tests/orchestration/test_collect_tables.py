@@ -147,3 +147,18 @@ def test_results_collect_keeps_the_agreement_section_when_it_rewrites_the_readme
     section = readme.read_text().split("kept above\n\n", 1)[1]
     assert kept == "\n" + section and "| b > a | +5.0 |" in kept
     assert figures.kept_agreement(tmp_path / "nothing.md") == ""
+
+
+def test_the_agreement_is_judged_on_the_first_headline_the_paper_gives(write_sweep):
+    """Table 3 shows EPDMS beside DS but the paper's Table 3 has only DS: its orderings are DS's."""
+    from gfexp.report.agreement import headline
+
+    spec = {"imports": ["orch_jobs"], "base": {"job": "echo"},
+            "variants": {"a": {"model.fusion.name": "flatten"}, "b": {"model.fusion.name": "gaussian"}},
+            "metrics": [{"name": "epdms", "goal": "max"}, {"name": "ds", "goal": "max"}],
+            "table": {"metrics": ["epdms", "ds"], "paper": {"a": {"ds": 70.0}, "b": {"ds": 80.0}}}}
+    assert headline(load_sweep(write_sweep(spec))) == "ds"
+    spec["table"]["paper"] = {"a": {"ds": 70.0, "epdms": 80.0}, "b": {"epdms": 81.0}}
+    assert headline(load_sweep(write_sweep(spec))) == "epdms"
+    del spec["table"]["paper"]
+    assert headline(load_sweep(write_sweep(spec))) == "epdms"  # no paper: the first headline shown
