@@ -85,7 +85,10 @@ def orderings(sweep: Sweep, store: Store, metric: str | None = None) -> list[Ord
         ours, why = _ours(sweep, store, a, b, group, metric, scale)
         found.append(Ordering(group, metric, a, b, table.paper[a][metric], table.paper[b][metric],
                               ours, goal, why))
-    return found
+    # A column group that has no per-scene `metric` at all (Table 3's open-loop group has no DS) says
+    # nothing about the paper: leave it out, unless no group has one (then the table says why).
+    tested = {o.group for o in found if o.ours is not None}
+    return [o for o in found if o.group in tested] if tested else found
 
 
 def _paper_order(x: str, y: str, paper: dict, metric: str, goal: str) -> tuple[str, str]:

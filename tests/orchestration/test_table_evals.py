@@ -97,3 +97,23 @@ def test_a_bad_evals_axis_names_its_key():
         load_sweep({**spec, "evals": {"p": {"train.lr": [0.1]}}}, file="s.yaml")
     with pytest.raises(UserError, match=r"key 'evals.variant'.*already an axis"):
         load_sweep({**spec, "evals": {"variant": {"eval.postproc": [None]}}}, file="s.yaml")
+
+
+def test_agreement_leaves_out_a_column_group_without_per_scene_scores(legacy_store, write_sweep, tmp_path):
+    """Only the smoothed evaluations have scenes.csv (as only Table 3's closed loop has DS): the
+    orderings are those of that group, not a list of 'not tested' for the other."""
+    from gfexp.report.agreement import orderings
+
+    path = write_sweep({**SWEEP, "table": {**SWEEP["table"], "columns": ["postproc"], "paper": {
+        "flatten": {"epdms": 80.0}, "gaussian": {"epdms": 70.0}}}}, name="paper.yaml")
+    sweep, store = load_sweep(path), legacy_store[2]
+    for run, score in zip(sweep.runs, (90.0, 60.0)):
+        _record_as_trained(store, run)
+        smooth = next(r for r in sweep.evaluated if r.id == run.id and r.evaluation is not None)
+        key = records.evaluation_key(store.run_dir(run.id), {**run.config, "eval": smooth.evaluation})
+        folder = store.run_dir(run.id) / "eval" / key
+        folder.mkdir(parents=True, exist_ok=True)
+        write_json(folder / "metrics.json", {"epdms": score})
+        write_atomic(folder / "scenes.csv", "token,epdms\n" + "".join(f"t{i},{score + i}\n" for i in range(3)))
+    found = orderings(sweep, store)
+    assert [(o.group, o.a, o.b, o.verdict) for o in found] == [("smooth", "flatten", "gaussian", "holds")]
