@@ -2,6 +2,7 @@
 `gfexp eval --planner NAME --split test`: the same for a baseline planner (PLANNER registry).
 
     gfexp eval results/runs/<id>                 # a run folder: config.yaml + checkpoint.pt
+    gfexp eval results/runs/<baseline run id>    # a baseline run's folder: its config's planner
     gfexp eval results/runs/<id> --postproc smooth           # a new record in <run>/eval/<key>/
     gfexp eval path/to/checkpoint.pt --split val --no-human-filter --out DIR
     gfexp eval --planner constant_velocity --split test          # data: the default config's
@@ -381,6 +382,8 @@ def main(args: argparse.Namespace) -> int:
     if args.target is None:
         raise UserError("name what to evaluate: a run folder or checkpoint, or --planner NAME",
                         key="RUN_OR_CHECKPOINT")
+    if _is_baseline_run(Path(args.target)):
+        return _main_baseline_run(args, Path(args.target))
     cfg, ckpt, run_dir = resolve_target(args.target, args.config)
     cfg = override_config(with_closed_loop(cfg, args), args.overrides, file=args.config or str(run_dir / CONFIG),
                           allowed=EVAL_OVERRIDES)
@@ -391,6 +394,43 @@ def main(args: argparse.Namespace) -> int:
         write_eval_config(where, cfg, args, args.split or cfg.eval.split)
     what = records.described(read_json(where / records.DEFINITION_JSON))
     _report(args, f"{ckpt} ({what})", metrics, where,
+            note="an existing record, unchanged" if existed else "a new record")
+    return 0
+
+
+def _is_baseline_run(path: Path) -> bool:
+    """A run folder of a baseline planner (`job: baseline_eval`): a config with a `planner:` block
+    and no checkpoint."""
+    from gfexp.config import read_yaml
+
+    if not path.is_dir() or (path / CHECKPOINT).is_file() or not (path / CONFIG).is_file():
+        return False
+    raw = read_yaml(path / CONFIG)
+    return isinstance(raw, dict) and bool(raw.get("planner"))
+
+
+def _main_baseline_run(args: argparse.Namespace, run_dir: Path) -> int:
+    """`gfexp eval RUN` of a baseline run: as for a checkpoint, the definition's record (the run's own
+    evaluation as trained when it is that one, else `RUN/eval/<key>/`), never rewritten."""
+    from gfexp.config import load_experiment
+    from gfexp.eval.planners import evaluate_planner
+    from gfexp.overrides import override_config
+
+    file = args.config or str(run_dir / CONFIG)
+    cfg = override_config(with_closed_loop(load_experiment(file), args), args.overrides, file=file,
+                          allowed=EVAL_OVERRIDES)
+    split = args.split or cfg.eval.split
+    human_filter = False if args.no_human_filter else None
+    eff = effective_config(cfg, split=split, postproc=args.postproc, human_filter=human_filter)
+    defn = records.definition(_resolved(eff), checkpoint=None)
+
+    def produce(out: Path) -> dict[str, float]:
+        metrics = evaluate_planner(cfg, out, split=split, postproc=args.postproc, human_filter=human_filter)
+        write_eval_config(out, cfg, args, split)
+        return metrics
+
+    metrics, where, existed = _record(run_dir, args.out, defn, produce)
+    _report(args, f"planner {cfg.planner.name} of {run_dir} on {split}", metrics, where,
             note="an existing record, unchanged" if existed else "a new record")
     return 0
 

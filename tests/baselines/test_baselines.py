@@ -228,3 +228,22 @@ def test_score_plans_is_the_shared_scoring_path(data, scores, tmp_path):
     cfg, _, test, _ = data
     metrics = score_plans(cfg, test, planned("expert", data), tmp_path)
     assert metrics["epdms"] == pytest.approx(scores["expert"]["epdms"])
+
+
+def test_gfexp_eval_of_a_baseline_run_folder_keeps_records_like_a_checkpoint(data, tmp_path, capsys):
+    """`gfexp eval RUN` on a baseline run (no checkpoint; its config names the planner): another
+    post-processor is a new record under RUN/eval/<key>/, asked twice it is found unchanged."""
+    cfg, _, test, _ = data
+    run_cfg = load_experiment({**yaml.safe_load(dump_yaml(cfg)), "job": "baseline_eval",
+                               "planner": {"name": "constant_velocity"}})
+    (tmp_path / "config.yaml").write_text(dump_yaml(run_cfg))
+    own = JOB.get("baseline_eval")(run_cfg, tmp_path)
+    assert cli(["eval", str(tmp_path), "--postproc", "smooth", "--json"]) == 0
+    smoothed = json.loads(capsys.readouterr().out)
+    (record,) = (tmp_path / "eval").iterdir()
+    assert smoothed["scenes"] == len(test) and smoothed["epdms"] != own["epdms"]
+    before = {f.name: f.read_bytes() for f in record.iterdir()}
+    assert cli(["eval", str(tmp_path), "--postproc", "smooth"]) == 0
+    assert "(an existing record, unchanged)" in capsys.readouterr().out
+    assert {f.name: f.read_bytes() for f in record.iterdir()} == before
+    assert cli(["eval", str(tmp_path / "nowhere")]) == 2  # not a run folder: the usual error
