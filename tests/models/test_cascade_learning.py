@@ -45,16 +45,22 @@ def toy_batch(anchors: torch.Tensor, b: int, g: torch.Generator):
     return SceneRepr(tokens=tokens, positions=positions, status=status), targets, k
 
 
-def fit_toy(head, anchors: torch.Tensor, steps: int, g: torch.Generator):
-    """Train `head` on toy batches of 16 (AdamW at 1e-3); return a held-out batch of 256 and its output."""
+def train_on(head, batch, steps: int) -> None:
+    """`steps` AdamW steps (lr 1e-3) of `head`'s own loss on `batch(step) -> (repr, targets, ...)`,
+    then eval mode: the toy training loop of every head-learning test."""
     opt = torch.optim.AdamW(head.parameters(), lr=1e-3, weight_decay=1e-4)
-    for _ in range(steps):
-        repr_, targets, _ = toy_batch(anchors, 16, g)
+    for step in range(steps):
+        repr_, targets, *_ = batch(step)
         loss = sum(head.loss(head(repr_), targets).values())
         opt.zero_grad()
         loss.backward()
         opt.step()
     head.eval()
+
+
+def fit_toy(head, anchors: torch.Tensor, steps: int, g: torch.Generator):
+    """Train `head` on toy batches of 16 (AdamW at 1e-3); return a held-out batch of 256 and its output."""
+    train_on(head, lambda _: toy_batch(anchors, 16, g), steps)
     with torch.no_grad():
         repr_, targets, _ = toy_batch(anchors, 256, g)
         return targets, head(repr_)

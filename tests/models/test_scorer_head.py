@@ -16,7 +16,7 @@ from gfexp.models.heads.scorer import ScorerHead, ScorerHeadParams
 from gfexp.models.planner import build_planner
 from gfexp.models.repr import ReprSpec, SceneRepr
 from gfexp.registry import HEAD
-from tests.models.test_cascade_learning import toy_anchors
+from tests.models.test_cascade_learning import toy_anchors, train_on
 from tests.models.test_planner import FUSION_PARAMS, SMALL_CNN
 
 TOKENS, WIDTH = 16, 16
@@ -66,14 +66,7 @@ def fit_safe_toy(steps: int = 400, **knobs) -> float:
     anchors = toy_anchors()  # 12 trajectories: 4 speeds x 3 turns
     head = ScorerHead(ReprSpec(dim=WIDTH, num_tokens=TOKENS), anchors=anchors, **SMALL, **knobs)
     head.score_source = source = TableScores()
-    opt = torch.optim.AdamW(head.parameters(), lr=1e-3, weight_decay=1e-4)
-    for step in range(steps):
-        repr_, targets, _ = toy_batch(source, len(anchors), 16, g, start=16 * step)
-        loss = sum(head.loss(head(repr_), targets).values())
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    head.eval()
+    train_on(head, lambda step: toy_batch(source, len(anchors), 16, g, start=16 * step), steps)
     with torch.no_grad():
         repr_, _, safe = toy_batch(source, len(anchors), 256, g, start=10**6)
         out = head(repr_)
