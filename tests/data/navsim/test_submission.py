@@ -83,17 +83,23 @@ def test_submission_pickle_layout(tmp_path, stand_in_navsim, version):
         assert sorted(sub["second_stage_predictions"][0]) == ["syn0", "syn1"]
 
 
+def _write_config(fx, path, root) -> None:
+    """An experiment YAML reading the fixture's test split through the navsim source."""
+    import yaml
+
+    cfg = {"data": {"source": "navsim", "preset": "tiny", "root": str(root), "navsim": {
+        "logs": str(fx.logs), "sensor_blobs": str(fx.sensor_blobs), "maps": str(fx.maps), "jobs": 1,
+        "splits": {"test": {"data_split": "test", "scene_filter": str(fx.scene_filter)}}}}}
+    path.write_text(yaml.safe_dump(cfg))
+
+
 def test_predict_writes_8x3_per_token(tmp_path, capsys):
     pytest.importorskip("pyogrio")
     from gfexp.cli import main
     from gfexp.data.sources.navsim.fixtures import write_fixture
-    import yaml
 
     fx = write_fixture(tmp_path / "fx", scenes=1)
-    cfg = {"data": {"source": "navsim", "preset": "tiny", "root": str(tmp_path / "data"), "navsim": {
-        "logs": str(fx.logs), "sensor_blobs": str(fx.sensor_blobs), "maps": str(fx.maps), "jobs": 1,
-        "splits": {"test": {"data_split": "test", "scene_filter": str(fx.scene_filter)}}}}}
-    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
+    _write_config(fx, tmp_path / "c.yaml", tmp_path / "data")
     out = tmp_path / "pred.json"
     assert main(["navsim", "predict", "--planner", "constant_velocity", "--config", str(tmp_path / "c.yaml"),
                  "--out", str(out)]) == 0
@@ -109,7 +115,6 @@ def test_predict_writes_8x3_per_token(tmp_path, capsys):
 
 def test_navhard_second_stage_from_synthetic_scenes(tmp_path):
     pytest.importorskip("pyogrio")
-    import yaml
 
     from gfexp.cli import main
     from gfexp.data.sources.navsim.fixtures import write_fixture, write_synthetic_scenes
@@ -119,10 +124,7 @@ def test_navhard_second_stage_from_synthetic_scenes(tmp_path):
     pairs = write_synthetic_scenes(fx, tmp_path / "synthetic_scene_pickles")
     scene = load_synthetic_scene(next(iter(sorted((tmp_path / "synthetic_scene_pickles").glob("*.pkl")))))
     assert isinstance(scene["extended_traffic_light_data"][0], Inert)  # a nuPlan object, never built
-    cfg = {"data": {"source": "navsim", "preset": "tiny", "root": str(tmp_path / "data"), "navsim": {
-        "logs": str(fx.logs), "sensor_blobs": str(fx.sensor_blobs), "maps": str(fx.maps), "jobs": 1,
-        "splits": {"test": {"data_split": "test", "scene_filter": str(fx.scene_filter)}}}}}
-    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
+    _write_config(fx, tmp_path / "c.yaml", tmp_path / "data")
     out = tmp_path / "pred.json"
     assert main(["navsim", "predict", "--planner", "standstill", "--config", str(tmp_path / "c.yaml"),
                  "--navsim-split", "navhard", "--synthetic-scenes", str(tmp_path / "synthetic_scene_pickles"),
