@@ -114,12 +114,13 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _evaluate(sweep: Sweep, store: Store) -> list[str]:
-    """The evaluations the table shows that are not recorded under today's definition: the `evals:`
-    axes' levels, and runs evaluated by an older scorer (torch is imported only when there are)."""
-    from gfexp.eval.records import stale_evaluations
+    """What the table shows that is not recorded yet: evaluations under today's definition (the
+    `evals:` axes' levels, runs evaluated by an older scorer) and the inference cost of runs trained
+    without it (torch is imported only when there are)."""
+    from gfexp.eval.records import missing_costs, stale_evaluations
 
-    if not stale_evaluations(sweep, store):
+    if not stale_evaluations(sweep, store) and not missing_costs(sweep, store):
         return []
-    from gfexp.eval.commands import evaluate_sweep
+    from gfexp.eval.commands import evaluate_sweep, record_costs
 
-    return evaluate_sweep(sweep, store)
+    return evaluate_sweep(sweep, store) + record_costs(sweep, store)

@@ -47,17 +47,20 @@ VERSIONED = ("gfexp", "torch", "numpy", "scipy", "pydantic", "shapely", "cvxpy",
 def train_eval(cfg, run_dir: Path) -> dict[str, float]:
     """The default job: train the planner, then evaluate its checkpoint on `cfg.eval.split`."""
     from gfexp.eval.commands import evaluate
+    from gfexp.eval.cost import trainable_params_m
     from gfexp.train import train
 
     result = train(cfg.model, cfg.train, cfg.data, run_dir, scorer=cfg.eval)  # resumes from run_dir's checkpoint
     metrics = evaluate(cfg, result.checkpoint, run_dir, split=cfg.eval.split)
-    planner = _fresh_planner(cfg)
-    return {**metrics, "params_m": sum(p.numel() for p in planner.parameters() if p.requires_grad) / 1e6}
+    return {**metrics, "params_m": trainable_params_m(cfg)}
 
 
 @JOB.register("train_eval_cost")
 def train_eval_cost(cfg, run_dir: Path) -> dict[str, float]:
-    """`train_eval`, plus the inference cost for tables that show it: `flops_g`, `macs_g`, `latency_*`."""
+    """`train_eval`, plus the inference cost for tables that show it: `flops_g`, `macs_g`, `latency_*`
+    (gfexp.eval.cost), measured on the machine that trained it."""
+    from gfexp.eval.cost import inference_cost
+
     return {**train_eval(cfg, run_dir), **inference_cost(cfg)}
 
 
@@ -72,33 +75,6 @@ def baseline_eval(cfg, run_dir: Path) -> dict[str, float]:
 
 baseline_eval.uses_model = False
 baseline_eval.uses_planner = True
-
-
-def inference_cost(cfg, *, runs: int = 20) -> dict[str, float]:
-    """GFLOPs (2 x MACs), GMACs (the paper's "GFLOPs") and latency of one inference forward, batch
-    1, at the config's preset: `gfexp.eval.latency.latency_metrics` (the median at 1 thread as
-    `latency_ms`, at every core as `latency_ms_nt`, with the machine's load and whether either was
-    measured under load).
-
-    Cost depends on shapes, not on weights, so a fresh planner and a random sample do.
-    """
-    from gfexp.data.contract import Preset, collate, random_sample
-    from gfexp.eval.flops import count_flops
-    from gfexp.eval.latency import latency_metrics
-
-    planner = _fresh_planner(cfg).eval()
-    feats, _ = collate([random_sample(Preset.get(cfg.data.preset), seed=cfg.seed)])
-    flops = count_flops(planner, feats, build_map=False)
-    return {"flops_g": flops.gflops, "macs_g": flops.gmacs,
-            **latency_metrics(planner, feats, warmup=3, runs=runs)}
-
-
-def _fresh_planner(cfg):
-    """The configured Planner with fresh weights (parameter counts and FLOPs need no training)."""
-    from gfexp.data.contract import Preset
-    from gfexp.models.planner import build_planner
-
-    return build_planner(cfg.model, Preset.get(cfg.data.preset))
 
 
 def environment() -> dict:

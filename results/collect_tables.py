@@ -48,6 +48,7 @@ class RunInfo:
     commit: str | None = None
     machine: str | None = None
     error: str | None = None
+    cost_measured: str | None = None  # commit and machine of its cost record (gfexp.eval.cost), if any
 
 
 @dataclass
@@ -103,7 +104,7 @@ def machine(env: dict) -> str | None:
 
 
 def load_table(path: Path, store_root: Path | None) -> TableRuns:
-    from gfexp.eval.records import evaluation_dir
+    from gfexp.eval.records import evaluation_dir, missing_costs
     from gfexp.store import Store
     from gfexp.sweep import axes_label, load_sweep, table_axes
 
@@ -111,6 +112,7 @@ def load_table(path: Path, store_root: Path | None) -> TableRuns:
     store = Store(store_root or ROOT / sweep.spec.store)  # the sweep's store, from the repo root
     rows, cols = table_axes(sweep.spec, sweep.axes)
     table = TableRuns(path.stem, shown_path(path), sweep, store)
+    unmeasured = {run.id for run in missing_costs(sweep, store)}
     for run in sweep.evaluated:  # each (run, evaluation) a row shows; `evals:` axes show a run twice
         d = store.run_dir(run.id)
         status, env = read(d / "status.json"), read(d / "env.json")
@@ -118,10 +120,23 @@ def load_table(path: Path, store_root: Path | None) -> TableRuns:
         state = status.get("state", "not started")
         if state == "done" and evaluation_dir(store, run) is None:
             state = "trained, evaluation not recorded"  # `gfexp run` records it
+        elif state == "done" and run.id in unmeasured:
+            state = "trained, inference cost not measured"  # `gfexp run` measures it
         table.runs.append(RunInfo(run.id, label, run.axes["seed"], state,
                                   status.get("duration_s"), (env.get("git_commit") or "")[:7] or None,
-                                  machine(env), status.get("error")))
+                                  machine(env), status.get("error"), cost_measured(store, run)))
     return table
+
+
+def cost_measured(store, run) -> str | None:
+    """Where a run's cost record (measured after training, `gfexp run`) was timed: commit, machine."""
+    from gfexp.eval.records import DEFINITION_JSON, cost_definition, find, record_key
+
+    where = find(store.run_dir(run.id), record_key(cost_definition(run.config)))
+    env = read(where / DEFINITION_JSON).get("measured_on", {}) if where is not None else {}
+    if not env:
+        return None
+    return f"commit {(env.get('git_commit') or 'unknown')[:7]}, {env.get('platform', '?')}, {env.get('cpu_count', '?')} cores"
 
 
 # ---- rendering ---------------------------------------------------------------------------------
@@ -143,7 +158,9 @@ def provenance(t: TableRuns, commit: str) -> list[str]:
             f"Commit(s) of the runs: {commits or '-'}.",
             f"Machine(s): {machines or '-'}.",
             f"Wall time: {hours(sum(walls))} in all over {runs} (each run's last attempt; data generation "
-            "is cached across runs); per run below."]
+            "is cached across runs); per run below.",
+            *([f"Inference cost (FLOPs, MACs, latency) measured after training by `gfexp run` "
+               f"(gfexp.eval.cost): {costs}."] if (costs := _counted(r.cost_measured for r in done if r.cost_measured)) else [])]
 
 
 def _counted(values) -> str:

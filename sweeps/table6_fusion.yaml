@@ -2,10 +2,13 @@
 # backbones and head; parameters, FLOPs (MACs, the paper's convention), map mIoU, EPDMS, latency.
 name: table6_fusion
 base: base/paper.yaml
-variants:  # job train_eval_cost also measures macs_g (the paper's GFLOPs) and latency_ms at batch 1
-  flatten:  {job: train_eval_cost, model.fusion: {name: flatten}, model.head: {name: mlp}}
-  bev:      {job: train_eval_cost, model.fusion: {name: bev}, model.head: {name: mlp}}
-  gaussian: {job: train_eval_cost, model.head: {name: mlp}}
+# The cost extras (macs_g: the paper's GFLOPs; latency_ms at batch 1) are measured by `gfexp run`
+# after training, once per run, as a record of their own (gfexp.eval.cost): the runs are plain
+# train_eval runs, shared with every other sweep that trains the same models.
+variants:
+  flatten:  {model.fusion: {name: flatten}, model.head: {name: mlp}}
+  bev:      {model.fusion: {name: bev}, model.head: {name: mlp}}
+  gaussian: {model.head: {name: mlp}}
 seeds: [0, 1, 2]
 metrics:
   - {name: miou, goal: max}

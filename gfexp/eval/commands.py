@@ -162,6 +162,33 @@ def evaluate_sweep(sweep, store, *, device: str | None = None) -> list[str]:
     return errors
 
 
+def record_costs(sweep, store) -> list[str]:
+    """Measure the inference cost of every finished run of a sweep whose table shows it but which
+    was trained without it (`records.missing_costs`), as a record under the run's `eval/` (never
+    over the run's own files). Returns one error line per measurement that failed."""
+    from gfexp.config import load_experiment
+    from gfexp.eval.cost import inference_cost
+
+    todo = records.missing_costs(sweep, store)
+    errors = []
+    for i, run in enumerate(todo):
+        print(f"measuring the inference cost of {run.id} ({i + 1}/{len(todo)})", flush=True)
+        cfg = load_experiment(run.config, check_components=False)
+        defn = records.cost_definition(run.config)
+        try:
+            _record(store.run_dir(run.id), None, defn, lambda tmp: _write_cost(tmp, defn, inference_cost(cfg)))
+        except Exception as exc:  # noqa: BLE001 - one failed measurement must not stop the others
+            errors.append(f"inference cost of {run.id} failed: {type(exc).__name__}: {exc}")
+    return errors
+
+
+def _write_cost(out: Path, defn: dict, figures: dict[str, float]) -> None:
+    from gfexp.runner import environment
+
+    records.write_definition(out, {**defn, "measured_on": environment()})
+    write_json(out / records.METRICS_JSON, figures)
+
+
 def record_run(cfg, run_dir: Path, *, device: str | None = None) -> tuple[dict[str, float], Path, bool]:
     """Record the evaluation `cfg.eval` of a finished run: its checkpoint, or its baseline planner."""
     if cfg.planner is None:

@@ -212,19 +212,18 @@ def stale_evaluations(sweep, store) -> list:
 
 
 def run_metrics(store, run) -> dict:
-    """The metrics a table shows for a finished run: its evaluation's, plus the run's own planner
-    figures (parameters, FLOPs, latency) for another evaluation; {} when it is not finished, that
-    evaluation is not recorded, or either is damaged (`damage` says how)."""
+    """The metrics a table shows for a finished run: its evaluation's, plus the planner figures
+    (parameters, FLOPs, latency) of the run's own metrics or, where those lack the inference cost,
+    of its cost record; {} when it is not finished, that evaluation is not recorded, or either is
+    damaged (`damage` says how)."""
     if not store.run_dir(run.id).is_dir() or store.state(run.id) != "done":
         return {}
     own = store.metrics(run.id) or {}
     where = evaluation_dir(store, run)
     if where is None:
         return {}
-    if where == store.run_dir(run.id):
-        return own
-    figures = {k: v for k, v in own.items() if is_planner_figure(k)}
-    record = read_json(where / METRICS_JSON)
+    figures = {**recorded_cost(store, run), **{k: v for k, v in own.items() if is_planner_figure(k)}}
+    record = own if where == store.run_dir(run.id) else read_json(where / METRICS_JSON)
     return {**figures, **record} if metrics_problem(record) is None else {}
 
 
@@ -248,3 +247,43 @@ def scenes_path(store, run) -> Path | None:
 
 def is_planner_figure(name: str) -> bool:
     return name in PLANNER_FIGURES or name.startswith(PLANNER_FIGURE_PREFIXES)
+
+
+# ---- inference-cost records --------------------------------------------------------------------------
+
+
+def is_cost_figure(name: str) -> bool:
+    """A figure of the inference cost (gfexp.eval.cost.inference_cost): FLOPs, MACs, latency."""
+    return is_planner_figure(name) and name != "params_m"
+
+
+def cost_definition(resolved: dict) -> dict:
+    """What defines a run's inference cost: its model block at its preset (shapes, not weights),
+    and `EVAL_VERSION`. The machine is not part of it: the record says where it was timed."""
+    return {"version": EVAL_VERSION, "kind": "inference_cost", "model": resolved["model"],
+            "preset": resolved["data"]["preset"]}
+
+
+def recorded_cost(store, run) -> dict:
+    """The figures of a run's cost record ({} when there is none, or it is damaged)."""
+    where = find(store.run_dir(run.id), record_key(cost_definition(run.config)))
+    record = {} if where is None else read_json(where / METRICS_JSON)
+    return record if where is not None and metrics_problem(record) is None else {}
+
+
+def missing_costs(sweep, store) -> list:
+    """The finished runs of a sweep whose table shows cost figures (`table.extras`) that neither the
+    run's own metrics (job train_eval_cost) nor a cost record has: what `gfexp run` measures after
+    training (`gfexp.eval.commands.record_costs`). Baseline planners have no model to measure."""
+    table = sweep.spec.table
+    if table is None or not any(is_cost_figure(name) for name in table.extras):
+        return []
+    out = {}
+    for run in sweep.runs:
+        if (run.id in out or run.config.get("planner") or not store.run_dir(run.id).is_dir()
+                or store.state(run.id) != "done"):
+            continue
+        own = store.metrics(run.id) or {}
+        if not any(is_cost_figure(k) for k in own) and not recorded_cost(store, run):
+            out[run.id] = run
+    return list(out.values())

@@ -231,7 +231,7 @@ def cost_section(report: Report, cells: Cells) -> None:
             panels.append((name, points))
         if missing:
             left.append((f"{name} of {', '.join(missing)}", f"no EPDMS or no {cost} recorded"
-                         + (" (the job train_eval_cost measures latency)" if cost == "latency_ms" else "")))
+                         + (" (`gfexp run` measures it for a table whose extras show it)" if cost == "latency_ms" else "")))
     if panels:
         report.figure("cost", F.cost_figure(panels),
                       "EPDMS against latency and parameters, mean over seeds; red stars: the Pareto front"

@@ -34,7 +34,7 @@ from gfexp.sweep import Run, Sweep, axes_label, find_row, table_axes
 
 MISSING = "–"
 FORMATS = ("md", "latex", "csv")
-# Where our latency_ms is timed: gfexp.runner.inference_cost runs a fresh planner on the CPU, even
+# Where our latency_ms is timed: gfexp.eval.cost.inference_cost runs a fresh planner on the CPU, even
 # on a GPU machine. Change it here if that changes, or the header says the wrong device.
 OUR_DEVICE = "CPU"
 LOAD_MARK = "†"

@@ -1,8 +1,6 @@
-# Table 6 at the small scale: the rows of sweeps/table6_fusion.yaml on sweeps/scales/small.yaml. Its
-# job is train_eval_cost (it also measures MACs and latency), so its runs are not learning_small's
-# train_eval runs of the same models: the same configs otherwise (tests/orchestration/test_scales.py).
-# CPU (estimated from learning_small's runs, one core each): about 2.3 h for the 9 runs (10 / 17 /
-# 18 min for flatten / bev / gaussian), all new.
+# Table 6 at the small scale: the rows of sweeps/table6_fusion.yaml on sweeps/scales/small.yaml.
+# Its runs are learning_small's flatten / bev / gaussian + mlp runs (the same ids: nothing new
+# trains); `gfexp run` only measures their MACs and latency, a few seconds per run.
 #   gfexp run sweeps/small/table6_fusion.yaml
 name: table6_fusion_small
 extends: [../table6_fusion.yaml, ../scales/small.yaml]

@@ -135,13 +135,15 @@ def test_rows_of_learning_small_have_its_run_ids_seed_for_seed():
         assert [r.id for r in runs] == [ids[(variant, head, r.axes["seed"])] for r in runs], (table, label)
 
 
-def test_table6_rows_are_learning_smalls_models_under_the_cost_job():
-    learning = {(r.axes["variant"], r.axes["head"], r.axes["seed"]): r for r in load_sweep(
+def test_table6_rows_are_learning_smalls_runs():
+    """Table 6's cost columns are measured after training (gfexp.eval.cost), so its rows train nothing
+    that learning_small does not."""
+    learning = {(r.axes["variant"], r.axes["head"], r.axes["seed"]): r.id for r in load_sweep(
         SWEEPS / "learning_small.yaml").runs}
-    for run in small("table6_fusion").runs:
-        twin = learning[(run.axes["variant"], "mlp", run.axes["seed"])]
-        assert run.id != twin.id
-        assert {**run.config, "job": "train_eval"} == twin.config
+    runs = small("table6_fusion").runs
+    assert len(runs) == 9
+    for run in runs:
+        assert run.id == learning[(run.axes["variant"], "mlp", run.axes["seed"])]
 
 
 def test_tables_1_and_2_are_one_set_of_runs_at_each_scale():

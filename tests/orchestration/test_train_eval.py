@@ -44,7 +44,7 @@ def test_train_eval_run_writes_every_file_of_the_store(write_sweep, tmp_path, ca
 
 def test_inference_cost_grows_with_the_backend_width():
     from gfexp.config import load_experiment
-    from gfexp.runner import inference_cost
+    from gfexp.eval.cost import inference_cost
 
     def cost(dim: int) -> dict[str, float]:
         cfg = load_experiment({"model": {"fusion": {"name": "flatten", "params": {"dim": dim, "n_layer": 1}},
@@ -55,6 +55,37 @@ def test_inference_cost_grows_with_the_backend_width():
     assert 0 < small["flops_g"] < large["flops_g"]
     assert small["macs_g"] == small["flops_g"] / 2  # the paper's "GFLOPs" are MACs
     assert small["latency_ms"] > 0 and large["latency_ms"] > 0
+
+
+def test_a_table_of_costs_measures_them_once_for_runs_trained_without_and_never_retrains(write_sweep, tmp_path,
+                                                                                         capsys):
+    spec = {"base": tiny_base(tmp_path), "metrics": [{"name": "epdms", "goal": "max"}]}
+    plain = write_sweep({**spec, "table": {"metrics": ["epdms"], "scale": {"epdms": 100}}}, "plain.yaml")
+    assert cli(["run", str(plain)]) == 0  # trained by a sweep whose table shows no cost
+    (run,) = load_sweep(plain).runs
+    store = Store(tmp_path / "store")
+    assert "macs_g" not in store.metrics(run.id) and not (store.run_dir(run.id) / "eval").exists()
+
+    costs = write_sweep({**spec, "table": {"metrics": ["epdms"], "extras": ["macs_g", "latency_ms"],
+                                           "scale": {"epdms": 100}, "digits": 4}}, "costs.yaml")
+    assert [r.id for r in load_sweep(costs).runs] == [run.id]
+    capsys.readouterr()
+    assert cli(["run", str(costs)]) == 0
+    out = capsys.readouterr().out
+    assert "measuring the inference cost" in out and store.status(run.id)["attempts"] == 1  # not retrained
+    (record,) = (store.run_dir(run.id) / "eval").iterdir()
+    figures = json.loads((record / "metrics.json").read_text())
+    definition = json.loads((record / "eval.json").read_text())
+    assert definition["kind"] == "inference_cost" and definition["model"] == run.config["model"]
+    assert definition["measured_on"]["cpu_count"] >= 1  # where it was timed
+    assert figures["macs_g"] == figures["flops_g"] / 2 > 0 and figures["latency_ms"] > 0
+    own = store.metrics(run.id)
+    assert f"| {own['epdms'] * 100:.4f} | {figures['macs_g']:.4f} |" in out  # the table shows the record
+
+    files = {p: p.read_bytes() for p in sorted(store.run_dir(run.id).rglob("*")) if p.is_file()}
+    assert cli(["run", str(costs)]) == 0  # measured once: nothing new, nothing rewritten
+    assert "measuring" not in capsys.readouterr().out
+    assert {p: p.read_bytes() for p in files} == files
 
 
 def test_an_evals_axis_evaluates_the_trained_run_again_and_a_rerun_changes_nothing(write_sweep, tmp_path,

@@ -1,8 +1,9 @@
 """`gfexp report` on a tiny real store: three trained runs and a baseline made by `gfexp run`, a
 variant never run, and every figure checked against the numbers it was drawn from.
 
-The store: flatten + mlp (seeds 0 and 1, job train_eval: no latency), gaussian + cascade (seed 0,
-train_eval_cost: latency too) and the standstill baseline, each 2 epochs of one step at the tiny
+The store: flatten + mlp (seeds 0 and 1, job train_eval: its latency measured by `gfexp run` after
+training, as the table shows it), gaussian + cascade (seed 0, train_eval_cost: latency in the job)
+and the standstill baseline, each 2 epochs of one step at the tiny
 preset; `wider.yaml` adds a bev variant that is never run. Plans and Gaussians are recomputed here
 from the checkpoints, independently of the report, and compared with what its figures hold.
 """
@@ -26,6 +27,7 @@ from gfexp.config import load_experiment
 from gfexp.data.contract import Features
 from gfexp.data import open_split
 from gfexp.eval.commands import load_planner
+from gfexp.eval.records import run_metrics
 from gfexp.report.figures import SUBMETRICS
 from gfexp.report.page import build_report, read_scene_rows, worst_scenes, write_report
 from gfexp.report.table import build_table, render
@@ -149,11 +151,18 @@ def test_epdms_against_cost_marks_the_pareto_front(store, built):
     (g,) = runs_of(sweep, "gaussian")
     (s,) = runs_of(sweep, "standstill")
     gm, sm = metrics(st, g), metrics(st, s)
-    # only the gaussian run measured latency: one point, its own front
-    (front,) = latency.lines
-    assert list(front.get_xdata()) == [gm["latency_ms"]] and list(front.get_ydata()) == [100 * gm["epdms"]]
-    assert "Latency (ms, CPU) of flatten, standstill, bev: no EPDMS or no latency_ms" in "\n".join(report.skipped)
+    # gaussian measured its latency in its job; flatten's are cost records `gfexp run` measured after
+    # training, since the table shows latency; the baseline and the bev row that never ran have none
     flat = [metrics(st, r) for r in runs_of(sweep, "flatten")]
+    flat_latency = np.mean([run_metrics(st, r)["latency_ms"] for r in runs_of(sweep, "flatten")])
+    timed = {"flatten": (flat_latency, 100 * np.mean([m["epdms"] for m in flat])),
+             "gaussian": (gm["latency_ms"], 100 * gm["epdms"])}
+    fastest_better = {n for n, (c, e) in timed.items()
+                      if not any(c2 <= c and e2 >= e and (c2, e2) != (c, e) for c2, e2 in timed.values())}
+    (front,) = latency.lines
+    drawn = np.array(sorted(zip(front.get_xdata(), front.get_ydata())))
+    assert drawn == pytest.approx(np.array(sorted(timed[n] for n in fastest_better)))
+    assert "Latency (ms, CPU) of standstill, bev: no EPDMS or no latency_ms" in "\n".join(report.skipped)
     points = {"flatten": (np.mean([m["params_m"] for m in flat]), 100 * np.mean([m["epdms"] for m in flat])),
               "gaussian": (gm["params_m"], 100 * gm["epdms"]), "standstill": (sm["params_m"], 100 * sm["epdms"])}
     on_front = {name for name, (c, e) in points.items()
@@ -269,7 +278,8 @@ def test_missing_pieces_are_left_out_with_a_reason(store, built, tmp_path, capsy
     assert "figures/curves.png" in md and "figures/gaussians.png" not in md
     assert (tmp_path / "p" / "figures" / "curves.png").is_file()
     assert not (tmp_path / "p" / "figures" / "gaussians.png").exists()
-    assert "Latency (ms, CPU) of flatten: no EPDMS or no latency_ms recorded" in md
+    # the flatten runs' latency is the cost record the full sweep's `gfexp run` measured
+    assert "figures/cost.png" in md and "Latency (ms, CPU) of flatten" not in md
 
 
 @pytest.mark.parametrize("argv, key, allowed", [
