@@ -148,7 +148,7 @@ def hours(seconds: float) -> str:
 
 def provenance(t: TableRuns, commit: str) -> list[str]:
     """Command, machine(s), wall time (in all and per run) and commit(s) of the runs, in words."""
-    done = [r for r in t.runs if r.state == "done"]
+    done = list({r.id: r for r in t.runs if r.state == "done"}.values())  # a run once, however often shown
     walls = [r.wall_s for r in done if r.wall_s is not None]
     commits = _counted(r.commit or "unknown" for r in done)
     machines = _counted(r.machine or "unknown" for r in done)
@@ -227,11 +227,14 @@ def index_md(tables: list[TableRuns], commit: str) -> str:
     lines = ["# Paper tables at the small scale", "",
              f"Written by `python results/collect_tables.py` at commit {commit} from the store alone. A table "
              "is final (`<table>.md`, `<table>.tex`) once every run is done; until then only "
-             "`<table>.partial.md` exists.", "",
+             "`<table>.partial.md` exists. Wall time: the sum over the table's done runs, each counted "
+             "once however many of its evaluations the table shows, each run on one core; the small "
+             "scale's engine runs two at once on the 2-core machine, so a table alone takes about half "
+             "of it there (the budget of issue 9: 4 hours of that machine per table).", "",
              "| table | sweep | status | runs done | wall time of done runs | file |",
              "| --- | --- | --- | --: | --: | --- |"]
     for t in tables:
-        wall = sum(r.wall_s or 0.0 for r in t.runs if r.state == "done")
+        wall = sum({r.id: r.wall_s or 0.0 for r in t.runs if r.state == "done"}.values())
         status, file = ("complete", f"{t.name}.md") if t.complete else ("incomplete", f"{t.name}.partial.md")
         lines.append(f"| {t.name} | `{t.path}` | {status} | {t.done}/{len(t.runs)} | {hours(wall)} | "
                      f"[{file}]({file}) |")
