@@ -20,7 +20,9 @@ Figures, per backend (flatten, bev, gaussian; head `cascade` unless `--head`):
 
 Model widths (`--widths`, recorded in every note): `smoke` is the smoke sweep's shrunk backends and
 head (sweeps/smoke.yaml: width 64, one or two blocks), the default at `tiny` because the component
-defaults take ~90 s per bev step on 2 loaded CPU cores there; `paper` is the paper's planner
+defaults take ~90 s per bev step on 2 loaded CPU cores there; `small` is the small scale's model (its
+runs' backbones, fusion and head, map params included: sweeps/base/small.yaml under
+sweeps/scales/small.yaml's component_params, resolved by the sweep loader), the default at `small`; `paper` is the paper's planner
 (ResNet34 backbones, every backend and head at its default size), the default at `paper`; `default`
 is `PlannerConfig()`'s (tiny_cnn backbones, component defaults), the default at any other preset;
 `tiny` is the fusion package's TINY_PARAMS (the unit tests' widths). The machine block records the
@@ -34,6 +36,7 @@ import copy
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -44,7 +47,7 @@ from gfexp.data.contract import PRESETS, Preset, collate, random_sample
 from gfexp.errors import RunFailure, UserError, check_choice
 
 BACKENDS = ("flatten", "bev", "gaussian")
-WIDTHS = ("auto", "smoke", "paper", "default", "tiny")
+WIDTHS = ("auto", "smoke", "small", "paper", "default", "tiny")
 
 # sweeps/smoke.yaml's `variants` and `zip.head` (tests/eval/test_benches.py keeps them in step)
 SMOKE_FUSION: dict[str, dict] = {
@@ -54,12 +57,37 @@ SMOKE_FUSION: dict[str, dict] = {
 }
 SMOKE_HEAD: dict[str, dict] = {"mlp": {}, "cascade": {"dim": 64, "ffn_dim": 128, "num_heads": 4}}
 LOSSY_BF16 = 1e-2  # a first-step loss further than this (relative) from fp32's is flagged
+# The small scale's sweep layer (base + component_params), read as the small sweeps read it; a
+# checkout's file (the package does not ship sweeps).
+SMALL_SCALE = Path(__file__).resolve().parents[2] / "sweeps" / "scales" / "small.yaml"
 
 
 def resolve_widths(widths: str, preset: str) -> str:
     if widths != "auto":
         return widths
-    return {"tiny": "smoke", "paper": "paper"}.get(preset, "default")
+    return {"tiny": "smoke", "small": "small", "paper": "paper"}.get(preset, "default")
+
+
+def scale_model(backend: str, head: str, scale: Path = SMALL_SCALE) -> dict:
+    """The resolved `model:` block of a run at a scale (`scale`: a sweeps/scales/ file) with this
+    fusion backend and head: the run a small sweep row naming them gets (its base, then the
+    component_params of the components it names), expanded by `gfexp.sweep.load_sweep` itself.
+    A component the base already uses is not renamed, so it keeps the base's params."""
+    from gfexp.sweep import load_sweep
+
+    if not scale.is_file():
+        raise UserError("scale file not found (run from a gfexp checkout)", key="--widths", value="small",
+                        details=str(scale))
+    file = str(scale.with_name("_bench_train.yaml"))  # where relative paths resolve; never written
+    (run,) = load_sweep({"name": "bench_train", "extends": scale.name, "seeds": [0]}, file=file).runs
+    model = run.config["model"]
+    rows = {k: {"name": v} for k, v in (("model.fusion", backend), ("model.head", head))
+            if model[k.split(".")[1]]["name"] != v}
+    if not rows:
+        return model
+    sweep = load_sweep({"name": "bench_train", "extends": scale.name, "seeds": [0], "variants": {"bench": rows}},
+                       file=file)
+    return sweep.runs[0].config["model"]
 
 
 def planner_config(backend: str, head: str, widths: str):
@@ -67,6 +95,8 @@ def planner_config(backend: str, head: str, widths: str):
     from gfexp.models.config import PlannerConfig
     from gfexp.models.fusion import TINY_PARAMS
 
+    if widths == "small":
+        return PlannerConfig.model_validate(scale_model(backend, head))
     if widths == "paper":
         resnet = Component(name="resnet34")
         return PlannerConfig(image_backbone=resnet, lidar_backbone=resnet, fusion=Component(name=backend),

@@ -88,6 +88,24 @@ def test_bench_train_smoke_widths_follow_the_smoke_sweep():
     assert heads == SMOKE_HEAD
 
 
+def test_bench_train_small_widths_are_the_small_sweeps_models():
+    """`--widths small` (the default at `--preset small`) times the models the small sweeps train:
+    Table 6's small rows (mlp head), and the base's cascade head under the other backends."""
+    from gfexp.bench.train import planner_config, resolve_widths
+    from gfexp.models.config import PlannerConfig
+    from gfexp.sweep import load_sweep
+
+    assert resolve_widths("auto", "small") == "small" and resolve_widths("auto", "tiny") == "smoke"
+    sweeps = Path(__file__).parents[2] / "sweeps"
+    table6 = load_sweep(sweeps / "small" / "table6_fusion.yaml")
+    for run in (r for r in table6.runs if r.axes["seed"] == "0"):
+        want = PlannerConfig.model_validate(run.config["model"])
+        assert planner_config(run.axes["variant"], "mlp", "small") == want, run.axes
+    bev = planner_config("bev", "cascade", "small")
+    assert bev.fusion.params["bev_size"] == 20 and bev.head.params["num_anchors"] == 20
+    assert bev.map_params == {"cell_prior": True} and bev.image_backbone.params["width"] == 16
+
+
 def test_bench_closed_loop(capsys):
     figs = _figures(capsys, "closed_loop", "--routes", "easy")
     rate = figs["closed_loop/sim_s_per_wall_s"]
