@@ -102,7 +102,7 @@ def test_aggregation_module_unchanged_by_the_shared_path(monkeypatch):
 
     import gfexp.models.ops.deform_attn as mod
 
-    def expanded(v, s, st, pts, w):
+    def expanded(v, s, st, pts, w, valid=None):  # valid: the weights are 0 where False
         bv, q, k, _ = pts.shape
         return per_level_slicing(v, s, st, pts[:, :, None, None].expand(bv, q, w.shape[2], w.shape[3], k, 2), w)
 
@@ -146,3 +146,50 @@ def test_inference_path_equals_the_autograd_path(monkeypatch):
     torch.testing.assert_close(plain, grads(ms_deform_attn, value, shapes, starts, loc, weights)[0])
     torch.testing.assert_close(shared, grads(ms_deform_attn_shared, value, shapes, starts, loc[:, :, 0, 0], weights)[0])
     torch.testing.assert_close(plain, per_level_slicing(value, shapes, starts, loc, weights), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.1, 0.45, 0.9])  # 0.9: above COMPACT_BELOW, the dense path
+@pytest.mark.parametrize("case", list(CASES))
+def test_sampling_only_the_valid_points_matches(case, fraction):
+    """With `valid` (weights 0 elsewhere), gathering the valid points changes no value or gradient."""
+    value, shapes, starts, loc, weights = inputs(7, CASES[case])
+    b, q, m, n_lvl, p, _ = loc.shape
+    points = loc[:, :, 0, 0]
+    valid = torch.rand(b, q, p, generator=torch.Generator().manual_seed(8)) < fraction
+    valid[0] = False  # a batch row with no valid point at all
+    weights = weights * valid[:, :, None, None, :]
+    want, want_grads = grads(lambda v, s, st, pts, w: per_level_slicing(
+        v, s, st, pts[:, :, None, None].expand(b, q, m, n_lvl, p, 2), w), value, shapes, starts, points, weights)
+    got, got_grads = grads(lambda v, s, st, pts, w: ms_deform_attn_shared(v, s, st, pts, w, valid=valid),
+                           value, shapes, starts, points, weights)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    for g, w in zip(got_grads[:2], want_grads[:2]):  # value, points
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
+    mask = valid[:, :, None, None, :].expand_as(weights)  # the weights' gradient where they may move
+    torch.testing.assert_close(got_grads[2][mask], want_grads[2][mask], rtol=1e-5, atol=1e-5)
+
+
+def test_multiview_aggregation_gathering_valid_points_matches_dense(monkeypatch):
+    """The module's output and every gradient (query, maps, points) equal the dense sampling's."""
+    import gfexp.models.ops.deform_attn as mod
+
+    torch.manual_seed(0)
+    agg = DeformableAggregation(dim=16, num_groups=4, num_levels=2, num_points=6, num_views=3)
+    torch.nn.init.normal_(agg.weights.weight)
+    shapes, starts = torch.tensor([[6, 8], [3, 4]]), torch.tensor([0, 48])
+    base = (torch.randn(2, 5, 16), torch.rand(2, 3, 5, 6, 2) * 1.2 - 0.1, torch.randn(2 * 3, 60, 4, 4))
+    valid = torch.rand(2, 3, 5, 6) < 0.2
+
+    def run():
+        query, points, value = (t.clone().requires_grad_() for t in base)
+        out = agg(query, points, valid, value, shapes, starts)
+        out.backward(torch.randn(out.shape, generator=torch.Generator().manual_seed(1)))
+        return out.detach(), query.grad, points.grad, value.grad, agg.weights.weight.grad.clone()
+
+    agg.zero_grad()
+    got = run()
+    agg.zero_grad()
+    monkeypatch.setattr(mod, "COMPACT_BELOW", -1.0)  # never gather: the dense path
+    want = run()
+    for g, w in zip(got, want):
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)

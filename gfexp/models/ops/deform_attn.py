@@ -52,17 +52,62 @@ def ms_deform_attn(value: torch.Tensor, spatial_shapes: torch.Tensor, level_star
 
 
 def ms_deform_attn_shared(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start_index: torch.Tensor,
-                          points: torch.Tensor, attention_weights: torch.Tensor) -> torch.Tensor:
+                          points: torch.Tensor, attention_weights: torch.Tensor,
+                          valid: torch.Tensor | None = None) -> torch.Tensor:
     """`ms_deform_attn` where every head and level samples the same points [B, Q, P, 2] (x, y) in [0, 1].
 
     Equal to `ms_deform_attn(value, ..., points[:, :, None, None].expand(B, Q, M, L, P, 2), weights)`
     but the locations and their gradient are never materialised per head and level.
+
+    valid: optional [B, Q, P] bool, False where every head's and level's weight is exactly 0 (a
+    masked point): in CPU training, where few points are valid, only the valid ones are sampled
+    (`_sample_valid`); the result is the same.
     """
+    if valid is not None and not value.is_cuda and torch.is_grad_enabled():
+        out = _sample_valid(value, spatial_shapes, level_start_index, points, valid, attention_weights)
+        if out is not None:
+            return out
     b, _, m, _ = value.shape
     q, p = points.shape[1], points.shape[2]
     grid = (2.0 * points - 1.0)[:, None].expand(b, m, q, p, 2).reshape(b * m, q, p, 2)
     return _sample_levels(value, spatial_shapes, level_start_index, [grid] * len(spatial_shapes),
                           attention_weights)
+
+
+# `_sample_valid` gathers the valid points when at most this fraction of them (the most of any batch
+# row) is valid. Multi-view aggregations mask most points: a BEV cell or a Gaussian projects into one
+# or two of the three cameras, and the half of the scene behind the ego into none; 5-13 % of the
+# image points were valid in the bev and gaussian backends at the tiny and small presets.
+COMPACT_BELOW = 0.5
+
+
+def _sample_valid(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start_index: torch.Tensor,
+                  points: torch.Tensor, valid: torch.Tensor, attention_weights: torch.Tensor) -> torch.Tensor | None:
+    """`ms_deform_attn_shared` over the valid points only (their weights [B, Q, M, L, P] are 0 elsewhere).
+
+    Each batch row's valid points, in order, are gathered to the front (padded to the largest count
+    with invalid ones, whose weights are 0), sampled as E queries of one point each, and each
+    query's sum is added back (index_add) over its points. Masked points contribute exactly 0 to
+    the output and get exactly 0 gradient in the dense op too, so only the order of the sums
+    changes. None (sample densely) where more than COMPACT_BELOW of some row's points are valid.
+    """
+    b, _, m, c = value.shape
+    q, p = points.shape[1], points.shape[2]
+    n_lvl = attention_weights.shape[3]
+    flat = valid.reshape(b, q * p)
+    count = int(flat.sum(1).max()) if flat.numel() else 0
+    if count > COMPACT_BELOW * q * p:
+        return None
+    count = max(count, 1)
+    # valid points first, each row in its own order (a stable sort of the 0/1 "invalid" flags)
+    sel = (~flat).to(torch.uint8).argsort(dim=1, stable=True)[:, :count]  # [B, E] indices into Q * P
+    pts = points.reshape(b, q * p, 2).gather(1, sel[..., None].expand(b, count, 2))
+    weights = attention_weights.permute(0, 1, 4, 2, 3).reshape(b, q * p, m * n_lvl)
+    weights = weights.gather(1, sel[..., None].expand(b, count, m * n_lvl)).view(b, count, m, n_lvl, 1)
+    sampled = ms_deform_attn_shared(value, spatial_shapes, level_start_index, pts[:, :, None], weights)
+    rows = (torch.div(sel, p, rounding_mode="floor") + q * torch.arange(b, device=sel.device)[:, None]).flatten()
+    out = sampled.new_zeros(b * q, m * c).index_add(0, rows, sampled.reshape(b * count, m * c))
+    return out.view(b, q, m * c)
 
 
 # Largest sampled block [n, C, q, P] one grid_sample call produces on CPU, in elements (4 MiB in fp32).
@@ -207,7 +252,8 @@ class DeformableAggregation(nn.Module):
         w = w.permute(0, 3, 1, 2, 4, 5).reshape(b * self.v, q, self.g, self.l, self.k)
         # the same points for every group and level: sampled without expanding them
         points = points.reshape(b * self.v, q, self.k, 2)
-        out = ms_deform_attn_shared(value, spatial_shapes, level_start_index, points, w)
+        out = ms_deform_attn_shared(value, spatial_shapes, level_start_index, points, w,
+                                    valid=valid.reshape(b * self.v, q, self.k))
         return self.output_proj(out.view(b, self.v, q, -1).sum(1))
 
 
