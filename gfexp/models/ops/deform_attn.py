@@ -95,10 +95,12 @@ def _sample_valid(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start
     q, p = points.shape[1], points.shape[2]
     n_lvl = attention_weights.shape[3]
     flat = valid.reshape(b, q * p)
-    count = int(flat.sum(1).max()) if flat.numel() else 0
+    if not flat.numel():
+        return None
+    count = int(flat.sum(1).max())
     if count > COMPACT_BELOW * q * p:
         return None
-    count = max(count, 1)
+    count = max(count, 1)  # a batch with no valid point samples one (weight 0) per row
     # valid points first, each row in its own order (a stable sort of the 0/1 "invalid" flags)
     sel = (~flat).to(torch.uint8).argsort(dim=1, stable=True)[:, :count]  # [B, E] indices into Q * P
     pts = points.reshape(b, q * p, 2).gather(1, sel[..., None].expand(b, count, 2))
