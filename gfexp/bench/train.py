@@ -20,10 +20,11 @@ Figures, per backend (flatten, bev, gaussian; head `cascade` unless `--head`):
 
 Model widths (`--widths`, recorded in every note): `smoke` is the smoke sweep's shrunk backends and
 head (sweeps/smoke.yaml: width 64, one or two blocks), the default at `tiny` because the component
-defaults take ~90 s per bev step on 2 loaded CPU cores there; `small` is the small scale's model (its
-runs' backbones, fusion and head, map params included: sweeps/base/small.yaml under
-sweeps/scales/small.yaml's component_params, resolved by the sweep loader), the default at `small`; `paper` is the paper's planner
-(ResNet34 backbones, every backend and head at its default size), the default at `paper`; `default`
+defaults take ~90 s per bev step on 2 loaded CPU cores there; `small` is the small scale's model
+(what its runs train: sweeps/base/small.yaml under sweeps/scales/small.yaml's component_params, as
+the sweep loader resolves them, map params included), the default at `small`; `paper` is the
+paper's planner (ResNet34 backbones, every backend and head at its default size), the default at
+`paper`; `default`
 is `PlannerConfig()`'s (tiny_cnn backbones, component defaults), the default at any other preset;
 `tiny` is the fusion package's TINY_PARAMS (the unit tests' widths). The machine block records the
 CPU's bf16 units (avx512_bf16, AMX): without them bf16 autocast on CPU is emulated and slow.
@@ -247,11 +248,12 @@ def run(args: argparse.Namespace) -> list[Figure]:
     where = (f"{device.type}, {torch.get_num_threads()} threads" if device.type == "cpu"
              else torch.cuda.get_device_name(device))
     med = {k: float(np.median(v)) for k, v in times.items()}
+    source = f" ({SMALL_SCALE.relative_to(SMALL_SCALE.parents[2])})" if widths == "small" else ""
     figures = []
     for name in names:
         ms = med[name, False]
         common = (f"batch {args.batch} at {args.preset}, median of {args.steps} steps after {args.warmup} "
-                  f"warm-up, {where}; widths {widths}: {describe(cfgs[name])}")
+                  f"warm-up, {where}; widths {widths}{source}: {describe(cfgs[name])}")
         figures.append(Figure(f"train/{name}/samples_per_s", args.batch * 1e3 / ms, "samples/s", None,
                               f"fp32, {ms:.1f} ms/step; {common}"))
         rel = (abs(loss[name, True] - loss[name, False]) / max(abs(loss[name, False]), 1e-12)
