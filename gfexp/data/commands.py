@@ -37,8 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     anc.add_argument("--seed", type=int, default=0)
     anc.add_argument("--root", default=DEFAULT_ROOT, help="root folder of datasets, when generating one")
     anc.add_argument("--out", default=None, metavar="PATH",
-                     help="anchors file to write, or a folder for PATH/anchors.npy "
-                          "(default: the dataset's anchors.npy, the one training uses)")
+                     help="anchors file to write, or a folder for PATH/anchors-k<K>.npy "
+                          "(default: the dataset's anchors-k<K>.npy, the one training uses)")
 
     _navsim_arguments(sub)
 
@@ -190,15 +190,15 @@ def main(args: argparse.Namespace) -> int:
 
 def _anchors(args: argparse.Namespace) -> None:
     """`gfexp data anchors`: cluster a train split, writing to --out (else the dataset's cache)."""
-    from gfexp.data.anchors import ANCHORS_FILE, compute_anchors
+    from gfexp.data.anchors import anchors_file, compute_anchors
 
     folder = args.dataset
     if folder is None:
         args.split, args.samples_per_scene, args.mix, args.jobs = "train", 2, "", None
         folder = _generate(args, root=args.root)
-    out = Path(folder) / ANCHORS_FILE if args.out is None else Path(args.out)
+    out = Path(folder) / anchors_file(args.k) if args.out is None else Path(args.out)
     if out.is_dir():
-        out = out / ANCHORS_FILE
+        out = out / anchors_file(args.k)
     if not out.parent.is_dir():
         raise UserError("the folder to write the anchors into does not exist", key="--out",
                         value=str(out.parent))

@@ -42,22 +42,35 @@ def demo(tmp_path_factory):
 def test_the_demo_of_a_few_scenes_clusters_as_many_anchors_as_it_has_futures(demo):
     root, folder = demo
     assert (root / "s.png").stat().st_size > 1000
-    assert np.load(folder / "anchors.npy").shape == (4, 8, 2)
+    assert np.load(folder / "anchors-k4.npy").shape == (4, 8, 2)
+
+
+def test_two_vocabulary_sizes_on_one_dataset_keep_a_file_each(demo):
+    """A cascade (k 20) and a scorer (k 64) trained on one dataset each read their own cache: a
+    single file would be recomputed by every run that wants the other k."""
+    from gfexp.data.anchors import anchors_file, load_anchors
+
+    _, folder = demo
+    two, three = load_anchors(folder, 2), load_anchors(folder, 3)
+    assert two.shape == (2, 8, 2) and three.shape == (3, 8, 2)
+    written = {k: (folder / anchors_file(k)).stat().st_mtime_ns for k in (2, 3)}
+    assert np.array_equal(load_anchors(folder, 2), two) and np.array_equal(load_anchors(folder, 3), three)
+    assert {k: (folder / anchors_file(k)).stat().st_mtime_ns for k in (2, 3)} == written  # read, not recomputed
 
 
 def test_anchors_out_writes_there_and_leaves_the_datasets_cache_alone(demo, capsys):
     from gfexp.cli import main as cli
 
     root, folder = demo
-    cache = (folder / "anchors.npy").read_bytes()
+    cache = (folder / "anchors-k4.npy").read_bytes()
     assert cli(["data", "anchors", str(folder), "-k", "3", "--out", str(root / "mine.npy")]) == 0
     assert np.load(root / "mine.npy").shape == (3, 8, 2)
-    assert (folder / "anchors.npy").read_bytes() == cache
+    assert (folder / "anchors-k4.npy").read_bytes() == cache
     (root / "dir").mkdir()
     assert cli(["data", "anchors", str(folder), "-k", "2", "--out", str(root / "dir")]) == 0
-    assert np.load(root / "dir" / "anchors.npy").shape == (2, 8, 2)
-    assert capsys.readouterr().out.splitlines()[-1].startswith(f"{root / 'dir' / 'anchors.npy'}: 2 anchors")
-    assert (folder / "anchors.npy").read_bytes() == cache
+    assert np.load(root / "dir" / "anchors-k2.npy").shape == (2, 8, 2)
+    assert capsys.readouterr().out.splitlines()[-1].startswith(f"{root / 'dir' / 'anchors-k2.npy'}: 2 anchors")
+    assert (folder / "anchors-k4.npy").read_bytes() == cache
 
 
 def test_anchors_out_into_a_missing_folder_is_refused(demo, capsys):

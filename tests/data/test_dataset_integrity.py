@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from gfexp.data.anchors import ANCHORS_FILE, load_anchors
+from gfexp.data.anchors import anchors_file, load_anchors
 from gfexp.data.dataset import MANIFEST, SampleDataset, manifest_digest
 from gfexp.data.sources.synthetic import GeneratorConfig, generate
 from gfexp.errors import UserError
@@ -124,7 +124,7 @@ def test_a_damaged_file_of_an_unhashed_dataset_is_an_error_naming_it(folder):
 
 def test_flipped_anchors_are_computed_again_not_read(folder):
     anchors = load_anchors(folder, 2)
-    path = folder / ANCHORS_FILE
+    path = folder / anchors_file(2)
     _flip(path, path.stat().st_size - 3)
     assert np.array_equal(load_anchors(folder, 2), anchors)
 

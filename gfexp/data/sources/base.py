@@ -2,7 +2,7 @@
 
 A data source is a `DATASET` registry entry (`data.source: <name>`). Whatever it reads, it writes
 each split once into a dataset folder of gfexp's own layout (`gfexp.data.dataset`: manifest.json,
-samples/<token>.npz, records/<token>.npz, anchors.npy), content-addressed by everything the folder's
+samples/<token>.npz, records/<token>.npz, anchors-k<K>.npy), content-addressed by everything the folder's
 bytes depend on (its config block, its input files, the code that converts them), resumable, with
 progress. Everything downstream -- training, evaluation, anchors, the scorer, viz -- reads that
 folder through `SampleDataset`, so it sees the same contract (Features, Targets, SceneRecord) from
