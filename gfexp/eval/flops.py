@@ -15,6 +15,10 @@ reports 0 for these, so formulas are registered here (docs/reference.md §7):
     _native_multi_head_attention (nn.MultiheadAttention eval fast path): in/out projections + QK^T + AV
     upsample_bilinear2d / bicubic2d / nearest2d  4 / 16 / 0 per output element
 
+Counts are of the dense ops: the multi-view aggregations sample only the points inside a camera
+on CPU (`gfexp.models.ops.deform_attn`), which would make the count depend on the input and fall
+below the paper's; `count_flops` makes them sample every point (`dense_sampling`).
+
 Gaussian superposition (App. A) is a custom loop in the map head, detached at inference; code that
 wants it counted calls `add_flops("gaussian_superposition", gaussian_superposition_flops(...))`
 inside the counted call.
@@ -28,6 +32,8 @@ from math import prod
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode, sdpa_flop_count
+
+from gfexp.models.ops.deform_attn import dense_sampling
 
 aten = torch.ops.aten
 
@@ -124,7 +130,8 @@ def add_flops(name: str, flops: int) -> None:
 def count_flops(model, inputs, **kwargs) -> FlopReport:
     """FLOPs of one forward call `model(inputs, **kwargs)` (a tuple `inputs` is unpacked).
 
-    Runs under `torch.no_grad()`; put the model in eval mode first for inference cost.
+    Runs under `torch.no_grad()` and `dense_sampling()`; put the model in eval mode first for
+    inference cost.
     """
     extra: dict[str, int] = {}
     token = _EXTRA.set(extra)
@@ -135,7 +142,8 @@ def count_flops(model, inputs, **kwargs) -> FlopReport:
     try:
         for p in params:
             p.requires_grad_(False)
-        with torch.no_grad(), FlopCounterMode(display=False, custom_mapping=CUSTOM_FORMULAS) as counter:
+        with (torch.no_grad(), dense_sampling(),
+              FlopCounterMode(display=False, custom_mapping=CUSTOM_FORMULAS) as counter):
             model(*args, **kwargs)
     finally:
         _EXTRA.reset(token)

@@ -76,3 +76,16 @@ def test_expanded_parameters_are_counted_and_grads_restored():
     assert rep.total_flops == 2 * 2 * 3 * 8 * 4
     assert rep.by_module["_QueryDecoder.proj"] == rep.total_flops
     assert all(p.requires_grad for p in m.parameters())
+
+
+def test_masked_aggregation_is_counted_dense():
+    """The aggregation samples only the valid points on CPU; its count is still the dense op's."""
+    from gfexp.models.ops.deform_attn import DeformableAggregation
+
+    b, v, q, k, g, c = 1, 3, 5, 6, 4, 4
+    agg = DeformableAggregation(dim=g * c, num_groups=g, num_levels=2, num_points=k, num_views=v)
+    shapes, starts = torch.tensor([[6, 8], [3, 4]]), torch.tensor([0, 48])
+    inputs = (torch.randn(b, q, g * c), torch.rand(b, v, q, k, 2), torch.rand(b, v, q, k) < 0.1,
+              torch.randn(b * v, 60, g, c), shapes, starts)
+    rep = count_flops(agg, inputs)
+    assert rep.by_op["grid_sampler_2d"] == 2 * 4 * (b * v * g) * c * q * k * 2  # 4 taps, 2 levels

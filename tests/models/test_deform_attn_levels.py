@@ -193,3 +193,20 @@ def test_multiview_aggregation_gathering_valid_points_matches_dense(monkeypatch)
     want = run()
     for g, w in zip(got, want):
         torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
+
+
+def test_inference_gathering_valid_points_matches_dense():
+    """Without autograd too (inference on CPU gathers the valid points): the output of the dense op."""
+    from gfexp.models.ops.deform_attn import dense_sampling
+
+    torch.manual_seed(0)
+    agg = DeformableAggregation(dim=16, num_groups=4, num_levels=2, num_points=6, num_views=3)
+    torch.nn.init.normal_(agg.weights.weight)
+    shapes, starts = torch.tensor([[6, 8], [3, 4]]), torch.tensor([0, 48])
+    query, points, value = torch.randn(2, 5, 16), torch.rand(2, 3, 5, 6, 2) * 1.2 - 0.1, torch.randn(6, 60, 4, 4)
+    valid = torch.rand(2, 3, 5, 6) < 0.2
+    with torch.no_grad():
+        got = agg(query, points, valid, value, shapes, starts)
+        with dense_sampling():
+            want = agg(query, points, valid, value, shapes, starts)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)

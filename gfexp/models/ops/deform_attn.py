@@ -22,6 +22,8 @@ are the outer edges of the map.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 
 import torch
@@ -60,10 +62,10 @@ def ms_deform_attn_shared(value: torch.Tensor, spatial_shapes: torch.Tensor, lev
     but the locations and their gradient are never materialised per head and level.
 
     valid: optional [B, Q, P] bool, False where every head's and level's weight is exactly 0 (a
-    masked point): in CPU training, where few points are valid, only the valid ones are sampled
-    (`_sample_valid`); the result is the same.
+    masked point): on CPU, where few points are valid, only the valid ones are sampled
+    (`_sample_valid`, except under `dense_sampling`); the result is the same.
     """
-    if valid is not None and not value.is_cuda and torch.is_grad_enabled():
+    if valid is not None and not value.is_cuda and not _DENSE.get():
         out = _sample_valid(value, spatial_shapes, level_start_index, points, valid, attention_weights)
         if out is not None:
             return out
@@ -74,10 +76,29 @@ def ms_deform_attn_shared(value: torch.Tensor, spatial_shapes: torch.Tensor, lev
                           attention_weights)
 
 
+_DENSE = contextvars.ContextVar("gfexp_dense_sampling", default=False)
+
+
+@contextlib.contextmanager
+def dense_sampling():
+    """Within it, `ms_deform_attn_shared` samples every point, masked or not.
+
+    The FLOP counter (`gfexp.eval.flops.count_flops`) runs under it: it counts the grid_sample calls
+    made, and the model's cost is that of the dense op (the paper's MACs), not of how many points
+    one input happens to put inside a camera.
+    """
+    token = _DENSE.set(True)
+    try:
+        yield
+    finally:
+        _DENSE.reset(token)
+
+
 # `_sample_valid` gathers the valid points when at most this fraction of them (the most of any batch
 # row) is valid. Multi-view aggregations mask most points: a BEV cell or a Gaussian projects into one
 # or two of the three cameras, and the half of the scene behind the ego into none; 5-13 % of the
-# image points were valid in the bev and gaussian backends at the tiny and small presets.
+# image points were valid in the bev and gaussian backends at the tiny and small presets, and 6-13 %
+# at inference at the paper preset (the LiDAR BEV aggregations, ~98 % valid, stay dense).
 COMPACT_BELOW = 0.5
 
 
