@@ -49,7 +49,7 @@ def ms_deform_attn(value: torch.Tensor, spatial_shapes: torch.Tensor, level_star
     q, p = sampling_locations.shape[1], sampling_locations.shape[4]
     # One affine map and one unbind for all levels: indexing level by level would make autograd
     # allocate (and zero) a full-size gradient of the locations once per level.
-    grids = [g.transpose(1, 2).reshape(b * m, q, p, 2) for g in (2.0 * sampling_locations - 1.0).unbind(3)]
+    grids = [g.permute(0, 2, 3, 1, 4).reshape(b * m, p, q, 2) for g in (2.0 * sampling_locations - 1.0).unbind(3)]
     return _sample_levels(value, spatial_shapes, level_start_index, grids, attention_weights)
 
 
@@ -71,7 +71,7 @@ def ms_deform_attn_shared(value: torch.Tensor, spatial_shapes: torch.Tensor, lev
             return out
     b, _, m, _ = value.shape
     q, p = points.shape[1], points.shape[2]
-    grid = (2.0 * points - 1.0)[:, None].expand(b, m, q, p, 2).reshape(b * m, q, p, 2)
+    grid = (2.0 * points - 1.0).transpose(1, 2)[:, None].expand(b, m, p, q, 2).reshape(b * m, p, q, 2)
     return _sample_levels(value, spatial_shapes, level_start_index, [grid] * len(spatial_shapes),
                           attention_weights)
 
@@ -146,16 +146,22 @@ SAMPLE_BLOCK = 1 << 20
 
 def _sample_levels(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start_index: torch.Tensor,
                    grids: list[torch.Tensor], attention_weights: torch.Tensor) -> torch.Tensor:
-    """The per-level work of `ms_deform_attn`: grids[l] [B * M, Q, P, 2] in grid_sample's [-1, 1].
+    """The per-level work of `ms_deform_attn`: grids[l] [B * M, P, Q, 2] in grid_sample's [-1, 1].
 
     Levels differ in size, so each is sampled on its own (all heads and, for the multi-view callers,
     all views batched together), in blocks of at most SAMPLE_BLOCK samples x channels on CPU; levels
     and blocks are cut with split / unbind, whose backward is a single cat / stack. (Batching all
     levels into one call by padding them to the largest map was measured 1.2-1.5x slower per
     training step: the samples, not the calls, are the cost.)
+
+    The grids are points-major so that the samples come out [n, C, P, q] and the weighted sum over
+    the points runs over an outer dim, vectorised along the queries. Queries-major, the sum over an
+    innermost dim of 4 points and the multiply by strided weights took longer than grid_sample
+    itself: the bev backend's LiDAR attention ran 1.6x faster points-major (paper preset,
+    inference, 1 thread; training steps unchanged).
     """
     b, s, m, c = value.shape
-    q, p = grids[0].shape[1], grids[0].shape[2]
+    p, q = grids[0].shape[1], grids[0].shape[2]
     shapes = [(int(h), int(w)) for h, w in spatial_shapes.tolist()]
     sizes = [h * w for h, w in shapes]
     starts = [int(x) for x in level_start_index.tolist()]
@@ -168,17 +174,19 @@ def _sample_levels(value: torch.Tensor, spatial_shapes: torch.Tensor, level_star
     q_block = q if c * q * p <= block else max(1, block // (c * p))  # queries per call when one row is too big
     # without autograd the weights are multiplied into the samples in place: one block less to allocate
     inplace = not (torch.is_grad_enabled() and any(t.requires_grad for t in (value, attention_weights, *grids)))
+    # [B * M, L, 1, P, Q] in one copy: the per-level weights must be contiguous, as a strided view
+    # (which reshape returns at batch 1) made multiplying them in cost more than the sampling
+    weights = attention_weights.permute(0, 2, 3, 4, 1).contiguous().view(b * m, len(shapes), 1, p, q)
     out = None
-    for (h, w), v, g, weight in zip(shapes, values, grids, attention_weights.unbind(3)):
+    for (h, w), v, g, weight in zip(shapes, values, grids, weights.unbind(1)):
         v = v.permute(0, 2, 3, 1).reshape(b * m, c, h, w)
-        weight = weight.transpose(1, 2).reshape(b * m, 1, q, p)
         rows = []
         for v_n, g_n, w_n in zip(v.split(n_block), g.split(n_block), weight.split(n_block)):
             cols = []
-            for g_q, w_q in zip(g_n.split(q_block, 1), w_n.split(q_block, 2)):
+            for g_q, w_q in zip(g_n.split(q_block, 2), w_n.split(q_block, 3)):
                 sampled = F.grid_sample(v_n, g_q, mode="bilinear", padding_mode="zeros", align_corners=False)
                 fits = inplace and torch.result_type(sampled, w_q) == sampled.dtype  # e.g. not bf16 x fp32
-                cols.append((sampled.mul_(w_q) if fits else sampled * w_q).sum(-1))  # [n, C, q]
+                cols.append((sampled.mul_(w_q) if fits else sampled * w_q).sum(2))  # [n, C, P, q] -> [n, C, q]
             rows.append(cols[0] if len(cols) == 1 else torch.cat(cols, -1))
         term = rows[0] if len(rows) == 1 else torch.cat(rows, 0)  # [B * M, C, Q]
         out = term if out is None else out + term
