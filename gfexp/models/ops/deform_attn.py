@@ -125,10 +125,12 @@ def _sample_valid(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start
     # valid points first, each row in its own order (a stable sort of the 0/1 "invalid" flags)
     sel = (~flat).to(torch.uint8).argsort(dim=1, stable=True)[:, :count]  # [B, E] indices into Q * P
     pts = points.reshape(b, q * p, 2).gather(1, sel[..., None].expand(b, count, 2))
-    weights = attention_weights.permute(0, 1, 4, 2, 3).reshape(b, q * p, m * n_lvl)
-    weights = weights.gather(1, sel[..., None].expand(b, count, m * n_lvl)).view(b, count, m, n_lvl, 1)
+    query, point = torch.div(sel, p, rounding_mode="floor"), sel % p
+    batch = torch.arange(b, device=sel.device)[:, None]
+    # indexed in place ([B, E, M, L]): permuting all the weights to gather them read and wrote ~8x more
+    weights = attention_weights[batch, query, :, :, point].view(b, count, m, n_lvl, 1)
     sampled = ms_deform_attn_shared(value, spatial_shapes, level_start_index, pts[:, :, None], weights)
-    rows = (torch.div(sel, p, rounding_mode="floor") + q * torch.arange(b, device=sel.device)[:, None]).flatten()
+    rows = (query + q * batch).flatten()
     out = sampled.new_zeros(b * q, m * c).index_add(0, rows, sampled.reshape(b * count, m * c))
     return out.view(b, q, m * c)
 
@@ -172,25 +174,44 @@ def _sample_levels(value: torch.Tensor, spatial_shapes: torch.Tensor, level_star
     block = b * m * c * q * p if value.is_cuda else SAMPLE_BLOCK
     n_block = max(1, block // (c * q * p))  # rows of batch x heads per call
     q_block = q if c * q * p <= block else max(1, block // (c * p))  # queries per call when one row is too big
-    # without autograd the weights are multiplied into the samples in place: one block less to allocate
+    # Without autograd the weights are multiplied into the samples and each block is added into
+    # the output in place: no block to allocate for the product, nor for cat / sum over levels.
+    # (With autograd, cat and sum: in-place adds into slices would clone the gradient per block.)
     inplace = not (torch.is_grad_enabled() and any(t.requires_grad for t in (value, attention_weights, *grids)))
     # [B * M, L, 1, P, Q] in one copy: the per-level weights must be contiguous, as a strided view
     # (which reshape returns at batch 1) made multiplying them in cost more than the sampling
     weights = attention_weights.permute(0, 2, 3, 4, 1).contiguous().view(b * m, len(shapes), 1, p, q)
-    out = None
+    out = value.new_zeros(b * m, c, q) if inplace else None
     for (h, w), v, g, weight in zip(shapes, values, grids, weights.unbind(1)):
         v = v.permute(0, 2, 3, 1).reshape(b * m, c, h, w)
         rows = []
-        for v_n, g_n, w_n in zip(v.split(n_block), g.split(n_block), weight.split(n_block)):
+        for i, (v_n, g_n, w_n) in enumerate(zip(v.split(n_block), g.split(n_block), weight.split(n_block))):
             cols = []
-            for g_q, w_q in zip(g_n.split(q_block, 2), w_n.split(q_block, 3)):
+            for j, (g_q, w_q) in enumerate(zip(g_n.split(q_block, 2), w_n.split(q_block, 3))):
                 sampled = F.grid_sample(v_n, g_q, mode="bilinear", padding_mode="zeros", align_corners=False)
-                fits = inplace and torch.result_type(sampled, w_q) == sampled.dtype  # e.g. not bf16 x fp32
-                cols.append((sampled.mul_(w_q) if fits else sampled * w_q).sum(2))  # [n, C, P, q] -> [n, C, q]
-            rows.append(cols[0] if len(cols) == 1 else torch.cat(cols, -1))
-        term = rows[0] if len(rows) == 1 else torch.cat(rows, 0)  # [B * M, C, Q]
-        out = term if out is None else out + term
+                term = _weighted_sum(sampled, w_q, inplace)  # [n, C, q]
+                if inplace:
+                    out[i * n_block:(i + 1) * n_block, :, j * q_block:(j + 1) * q_block] += term
+                else:
+                    cols.append(term)
+            if not inplace:
+                rows.append(cols[0] if len(cols) == 1 else torch.cat(cols, -1))
+        if not inplace:
+            term = rows[0] if len(rows) == 1 else torch.cat(rows, 0)  # [B * M, C, Q]
+            out = term if out is None else out + term
     return out.view(b, m, c, q).permute(0, 3, 1, 2).reshape(b, q, m * c)
+
+
+def _weighted_sum(sampled: torch.Tensor, weight: torch.Tensor, inplace: bool) -> torch.Tensor:
+    """Samples [n, C, P, q] x weights [n, 1, P, q] summed over the points -> [n, C, q].
+
+    In place where allowed (not e.g. bf16 samples x fp32 weights). One point (the valid-point
+    path samples one per query) is selected, not summed: a reduction over a dim of 1 costs a fill
+    and a pass over the block.
+    """
+    fits = inplace and torch.result_type(sampled, weight) == sampled.dtype
+    product = sampled.mul_(weight) if fits else sampled * weight
+    return product[:, :, 0] if product.shape[2] == 1 else product.sum(2)
 
 
 def flatten_levels(maps: list[torch.Tensor], num_heads: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
