@@ -115,7 +115,16 @@ class _Stem(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n = self._net[0]
-        return n.maxpool(n.relu(n.bn1(n.conv1(x))))
+        if x.is_cuda or torch.is_grad_enabled():
+            return n.maxpool(n.relu(n.bn1(n.conv1(x))))
+        # CPU inference runs the stem channels-last: torch's NCHW max-pool kernel is not vectorised
+        # and took ~110 ms of every backend's paper-preset inference (1 thread), channels-last
+        # 15 ms; converting the 3-channel input and the pooled output costs less than the
+        # difference (stem 159 -> 83 ms, loaded), and the output was bit-identical. (Training
+        # keeps NCHW: the pool's backward routes ties, the ReLU's zeros, by index, which may differ
+        # between the two kernels.)
+        x = x.contiguous(memory_format=torch.channels_last)
+        return n.maxpool(n.relu(n.bn1(n.conv1(x)))).contiguous()
 
 
 class ResNet(Backbone):
