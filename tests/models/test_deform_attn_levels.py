@@ -210,3 +210,19 @@ def test_inference_gathering_valid_points_matches_dense():
         with dense_sampling():
             want = agg(query, points, valid, value, shapes, starts)
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("fraction", [0.1, 0.9])  # the valid-point path, the dense path
+@pytest.mark.parametrize("grad", [False, True])
+def test_weights_of_masked_points_are_ignored(fraction, grad):
+    """`valid` masks the weights: whatever the masked points hold, the result is that of zeros."""
+    value, shapes, starts, loc, weights = inputs(9, CASES["four_levels"])
+    b, q, m, n_lvl, p, _ = loc.shape
+    points = loc[:, :, 0, 0]
+    valid = torch.rand(b, q, p, generator=torch.Generator().manual_seed(10)) < fraction
+    valid[0, 0] = False  # a query with no valid point
+    with torch.set_grad_enabled(grad):
+        got = ms_deform_attn_shared(value, shapes, starts, points, weights, valid=valid)
+    want = per_level_slicing(value, shapes, starts, points[:, :, None, None].expand(b, q, m, n_lvl, p, 2),
+                             weights * valid[:, :, None, None, :])
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)

@@ -61,14 +61,17 @@ def ms_deform_attn_shared(value: torch.Tensor, spatial_shapes: torch.Tensor, lev
     Equal to `ms_deform_attn(value, ..., points[:, :, None, None].expand(B, Q, M, L, P, 2), weights)`
     but the locations and their gradient are never materialised per head and level.
 
-    valid: optional [B, Q, P] bool, False where every head's and level's weight is exactly 0 (a
-    masked point): on CPU, where few points are valid, only the valid ones are sampled
-    (`_sample_valid`, except under `dense_sampling`); the result is the same.
+    valid: optional [B, Q, P] bool, False at masked points, whose weights (every head's and level's)
+    are then taken as 0 whatever they hold. On CPU, where few points are valid, only the valid ones
+    are sampled (`_sample_valid`, except under `dense_sampling`); the result is the same. (Masking
+    here rather than in the caller spares the sparse path a pass over all the weights.)
     """
-    if valid is not None and not value.is_cuda and not _DENSE.get():
-        out = _sample_valid(value, spatial_shapes, level_start_index, points, valid, attention_weights)
-        if out is not None:
-            return out
+    if valid is not None:
+        if not value.is_cuda and not _DENSE.get():
+            out = _sample_valid(value, spatial_shapes, level_start_index, points, valid, attention_weights)
+            if out is not None:
+                return out
+        attention_weights = attention_weights * valid[:, :, None, None, :]
     b, _, m, _ = value.shape
     q, p = points.shape[1], points.shape[2]
     grid = (2.0 * points - 1.0).transpose(1, 2)[:, None].expand(b, m, p, q, 2).reshape(b * m, p, q, 2)
@@ -104,10 +107,10 @@ COMPACT_BELOW = 0.5
 
 def _sample_valid(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start_index: torch.Tensor,
                   points: torch.Tensor, valid: torch.Tensor, attention_weights: torch.Tensor) -> torch.Tensor | None:
-    """`ms_deform_attn_shared` over the valid points only (their weights [B, Q, M, L, P] are 0 elsewhere).
+    """`ms_deform_attn_shared` over the valid points only (their weights [B, Q, M, L, P] are ignored elsewhere).
 
     Each batch row's valid points, in order, are gathered to the front (padded to the largest count
-    with invalid ones, whose weights are 0), sampled as E queries of one point each, and each
+    with invalid ones, whose weights are zeroed), sampled as E queries of one point each, and each
     query's sum is added back (index_add) over its points. Masked points contribute exactly 0 to
     the output and get exactly 0 gradient in the dense op too, so only the order of the sums
     changes. None (sample densely) where more than COMPACT_BELOW of some row's points are valid.
@@ -129,6 +132,7 @@ def _sample_valid(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start
     batch = torch.arange(b, device=sel.device)[:, None]
     # indexed in place ([B, E, M, L]): permuting all the weights to gather them read and wrote ~8x more
     weights = attention_weights[batch, query, :, :, point].view(b, count, m, n_lvl, 1)
+    weights = weights * flat.gather(1, sel).view(b, count, 1, 1, 1)  # the padding
     sampled = ms_deform_attn_shared(value, spatial_shapes, level_start_index, pts[:, :, None], weights)
     rows = (query + q * batch).flatten()
     out = sampled.new_zeros(b * q, m * c).index_add(0, rows, sampled.reshape(b * count, m * c))
@@ -297,10 +301,10 @@ class DeformableAggregation(nn.Module):
         b, q, _ = query.shape
         logits = self.weights(query).view(b, q, self.g, self.v, self.l, self.k)
         mask = valid.permute(0, 2, 1, 3)[:, :, None, :, None, :]  # [B, Q, 1, V, 1, K]
-        # A finite fill instead of -inf: an all-masked row then softmaxes to uniform and is zeroed
-        # by the mask, instead of producing NaN in forward and backward.
+        # A finite fill instead of -inf: an all-masked row then softmaxes to uniform, whose weights
+        # the op ignores (`valid`), instead of producing NaN in forward and backward.
         logits = logits.masked_fill(~mask, torch.finfo(logits.dtype).min)
-        w = logits.flatten(3).softmax(-1).view_as(logits) * mask
+        w = logits.flatten(3).softmax(-1).view_as(logits)
         w = w.permute(0, 3, 1, 2, 4, 5).reshape(b * self.v, q, self.g, self.l, self.k)
         # the same points for every group and level: sampled without expanding them
         points = points.reshape(b * self.v, q, self.k, 2)
