@@ -193,3 +193,36 @@ def test_multiview_aggregation_gathering_valid_points_matches_dense(monkeypatch)
     want = run()
     for g, w in zip(got, want):
         torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
+
+
+def test_inference_gathering_valid_points_matches_dense():
+    """Without autograd too (inference on CPU gathers the valid points): the output of the dense op."""
+    from gfexp.models.ops.deform_attn import dense_sampling
+
+    torch.manual_seed(0)
+    agg = DeformableAggregation(dim=16, num_groups=4, num_levels=2, num_points=6, num_views=3)
+    torch.nn.init.normal_(agg.weights.weight)
+    shapes, starts = torch.tensor([[6, 8], [3, 4]]), torch.tensor([0, 48])
+    query, points, value = torch.randn(2, 5, 16), torch.rand(2, 3, 5, 6, 2) * 1.2 - 0.1, torch.randn(6, 60, 4, 4)
+    valid = torch.rand(2, 3, 5, 6) < 0.2
+    with torch.no_grad():
+        got = agg(query, points, valid, value, shapes, starts)
+        with dense_sampling():
+            want = agg(query, points, valid, value, shapes, starts)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("fraction", [0.1, 0.9])  # the valid-point path, the dense path
+@pytest.mark.parametrize("grad", [False, True])
+def test_weights_of_masked_points_are_ignored(fraction, grad):
+    """`valid` masks the weights: whatever the masked points hold, the result is that of zeros."""
+    value, shapes, starts, loc, weights = inputs(9, CASES["four_levels"])
+    b, q, m, n_lvl, p, _ = loc.shape
+    points = loc[:, :, 0, 0]
+    valid = torch.rand(b, q, p, generator=torch.Generator().manual_seed(10)) < fraction
+    valid[0, 0] = False  # a query with no valid point
+    with torch.set_grad_enabled(grad):
+        got = ms_deform_attn_shared(value, shapes, starts, points, weights, valid=valid)
+    want = per_level_slicing(value, shapes, starts, points[:, :, None, None].expand(b, q, m, n_lvl, p, 2),
+                             weights * valid[:, :, None, None, :])
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)

@@ -22,6 +22,8 @@ are the outer edges of the map.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 
 import torch
@@ -47,7 +49,7 @@ def ms_deform_attn(value: torch.Tensor, spatial_shapes: torch.Tensor, level_star
     q, p = sampling_locations.shape[1], sampling_locations.shape[4]
     # One affine map and one unbind for all levels: indexing level by level would make autograd
     # allocate (and zero) a full-size gradient of the locations once per level.
-    grids = [g.transpose(1, 2).reshape(b * m, q, p, 2) for g in (2.0 * sampling_locations - 1.0).unbind(3)]
+    grids = [g.permute(0, 2, 3, 1, 4).reshape(b * m, p, q, 2) for g in (2.0 * sampling_locations - 1.0).unbind(3)]
     return _sample_levels(value, spatial_shapes, level_start_index, grids, attention_weights)
 
 
@@ -59,34 +61,56 @@ def ms_deform_attn_shared(value: torch.Tensor, spatial_shapes: torch.Tensor, lev
     Equal to `ms_deform_attn(value, ..., points[:, :, None, None].expand(B, Q, M, L, P, 2), weights)`
     but the locations and their gradient are never materialised per head and level.
 
-    valid: optional [B, Q, P] bool, False where every head's and level's weight is exactly 0 (a
-    masked point): in CPU training, where few points are valid, only the valid ones are sampled
-    (`_sample_valid`); the result is the same.
+    valid: optional [B, Q, P] bool, False at masked points, whose weights (every head's and level's)
+    are then taken as 0 whatever they hold. On CPU, where few points are valid, only the valid ones
+    are sampled (`_sample_valid`, except under `dense_sampling`); the result is the same. (Masking
+    here rather than in the caller spares the sparse path a pass over all the weights.)
     """
-    if valid is not None and not value.is_cuda and torch.is_grad_enabled():
-        out = _sample_valid(value, spatial_shapes, level_start_index, points, valid, attention_weights)
-        if out is not None:
-            return out
+    if valid is not None:
+        if not value.is_cuda and not _DENSE.get():
+            out = _sample_valid(value, spatial_shapes, level_start_index, points, valid, attention_weights)
+            if out is not None:
+                return out
+        attention_weights = attention_weights * valid[:, :, None, None, :]
     b, _, m, _ = value.shape
     q, p = points.shape[1], points.shape[2]
-    grid = (2.0 * points - 1.0)[:, None].expand(b, m, q, p, 2).reshape(b * m, q, p, 2)
+    grid = (2.0 * points - 1.0).transpose(1, 2)[:, None].expand(b, m, p, q, 2).reshape(b * m, p, q, 2)
     return _sample_levels(value, spatial_shapes, level_start_index, [grid] * len(spatial_shapes),
                           attention_weights)
+
+
+_DENSE = contextvars.ContextVar("gfexp_dense_sampling", default=False)
+
+
+@contextlib.contextmanager
+def dense_sampling():
+    """Within it, `ms_deform_attn_shared` samples every point, masked or not.
+
+    The FLOP counter (`gfexp.eval.flops.count_flops`) runs under it: it counts the grid_sample calls
+    made, and the model's cost is that of the dense op (the paper's MACs), not of how many points
+    one input happens to put inside a camera.
+    """
+    token = _DENSE.set(True)
+    try:
+        yield
+    finally:
+        _DENSE.reset(token)
 
 
 # `_sample_valid` gathers the valid points when at most this fraction of them (the most of any batch
 # row) is valid. Multi-view aggregations mask most points: a BEV cell or a Gaussian projects into one
 # or two of the three cameras, and the half of the scene behind the ego into none; 5-13 % of the
-# image points were valid in the bev and gaussian backends at the tiny and small presets.
+# image points were valid in the bev and gaussian backends at the tiny and small presets, and 6-13 %
+# at inference at the paper preset (the LiDAR BEV aggregations, ~98 % valid, stay dense).
 COMPACT_BELOW = 0.5
 
 
 def _sample_valid(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start_index: torch.Tensor,
                   points: torch.Tensor, valid: torch.Tensor, attention_weights: torch.Tensor) -> torch.Tensor | None:
-    """`ms_deform_attn_shared` over the valid points only (their weights [B, Q, M, L, P] are 0 elsewhere).
+    """`ms_deform_attn_shared` over the valid points only (their weights [B, Q, M, L, P] are ignored elsewhere).
 
     Each batch row's valid points, in order, are gathered to the front (padded to the largest count
-    with invalid ones, whose weights are 0), sampled as E queries of one point each, and each
+    with invalid ones, whose weights are zeroed), sampled as E queries of one point each, and each
     query's sum is added back (index_add) over its points. Masked points contribute exactly 0 to
     the output and get exactly 0 gradient in the dense op too, so only the order of the sums
     changes. None (sample densely) where more than COMPACT_BELOW of some row's points are valid.
@@ -104,10 +128,13 @@ def _sample_valid(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start
     # valid points first, each row in its own order (a stable sort of the 0/1 "invalid" flags)
     sel = (~flat).to(torch.uint8).argsort(dim=1, stable=True)[:, :count]  # [B, E] indices into Q * P
     pts = points.reshape(b, q * p, 2).gather(1, sel[..., None].expand(b, count, 2))
-    weights = attention_weights.permute(0, 1, 4, 2, 3).reshape(b, q * p, m * n_lvl)
-    weights = weights.gather(1, sel[..., None].expand(b, count, m * n_lvl)).view(b, count, m, n_lvl, 1)
+    query, point = torch.div(sel, p, rounding_mode="floor"), sel % p
+    batch = torch.arange(b, device=sel.device)[:, None]
+    # indexed in place ([B, E, M, L]): permuting all the weights to gather them read and wrote ~8x more
+    weights = attention_weights[batch, query, :, :, point].view(b, count, m, n_lvl, 1)
+    weights = weights * flat.gather(1, sel).view(b, count, 1, 1, 1)  # the padding
     sampled = ms_deform_attn_shared(value, spatial_shapes, level_start_index, pts[:, :, None], weights)
-    rows = (torch.div(sel, p, rounding_mode="floor") + q * torch.arange(b, device=sel.device)[:, None]).flatten()
+    rows = (query + q * batch).flatten()
     out = sampled.new_zeros(b * q, m * c).index_add(0, rows, sampled.reshape(b * count, m * c))
     return out.view(b, q, m * c)
 
@@ -125,16 +152,22 @@ SAMPLE_BLOCK = 1 << 20
 
 def _sample_levels(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start_index: torch.Tensor,
                    grids: list[torch.Tensor], attention_weights: torch.Tensor) -> torch.Tensor:
-    """The per-level work of `ms_deform_attn`: grids[l] [B * M, Q, P, 2] in grid_sample's [-1, 1].
+    """The per-level work of `ms_deform_attn`: grids[l] [B * M, P, Q, 2] in grid_sample's [-1, 1].
 
     Levels differ in size, so each is sampled on its own (all heads and, for the multi-view callers,
     all views batched together), in blocks of at most SAMPLE_BLOCK samples x channels on CPU; levels
     and blocks are cut with split / unbind, whose backward is a single cat / stack. (Batching all
     levels into one call by padding them to the largest map was measured 1.2-1.5x slower per
     training step: the samples, not the calls, are the cost.)
+
+    The grids are points-major so that the samples come out [n, C, P, q] and the weighted sum over
+    the points runs over an outer dim, vectorised along the queries. Queries-major, the sum over an
+    innermost dim of 4 points and the multiply by strided weights took longer than grid_sample
+    itself: the bev backend's LiDAR attention ran 1.6x faster points-major (paper preset,
+    inference, 1 thread; training steps unchanged).
     """
     b, s, m, c = value.shape
-    q, p = grids[0].shape[1], grids[0].shape[2]
+    p, q = grids[0].shape[1], grids[0].shape[2]
     shapes = [(int(h), int(w)) for h, w in spatial_shapes.tolist()]
     sizes = [h * w for h, w in shapes]
     starts = [int(x) for x in level_start_index.tolist()]
@@ -145,23 +178,44 @@ def _sample_levels(value: torch.Tensor, spatial_shapes: torch.Tensor, level_star
     block = b * m * c * q * p if value.is_cuda else SAMPLE_BLOCK
     n_block = max(1, block // (c * q * p))  # rows of batch x heads per call
     q_block = q if c * q * p <= block else max(1, block // (c * p))  # queries per call when one row is too big
-    # without autograd the weights are multiplied into the samples in place: one block less to allocate
+    # Without autograd the weights are multiplied into the samples and each block is added into
+    # the output in place: no block to allocate for the product, nor for cat / sum over levels.
+    # (With autograd, cat and sum: in-place adds into slices would clone the gradient per block.)
     inplace = not (torch.is_grad_enabled() and any(t.requires_grad for t in (value, attention_weights, *grids)))
-    out = None
-    for (h, w), v, g, weight in zip(shapes, values, grids, attention_weights.unbind(3)):
+    # [B * M, L, 1, P, Q] in one copy: the per-level weights must be contiguous, as a strided view
+    # (which reshape returns at batch 1) made multiplying them in cost more than the sampling
+    weights = attention_weights.permute(0, 2, 3, 4, 1).contiguous().view(b * m, len(shapes), 1, p, q)
+    out = value.new_zeros(b * m, c, q) if inplace else None
+    for (h, w), v, g, weight in zip(shapes, values, grids, weights.unbind(1)):
         v = v.permute(0, 2, 3, 1).reshape(b * m, c, h, w)
-        weight = weight.transpose(1, 2).reshape(b * m, 1, q, p)
         rows = []
-        for v_n, g_n, w_n in zip(v.split(n_block), g.split(n_block), weight.split(n_block)):
+        for i, (v_n, g_n, w_n) in enumerate(zip(v.split(n_block), g.split(n_block), weight.split(n_block))):
             cols = []
-            for g_q, w_q in zip(g_n.split(q_block, 1), w_n.split(q_block, 2)):
+            for j, (g_q, w_q) in enumerate(zip(g_n.split(q_block, 2), w_n.split(q_block, 3))):
                 sampled = F.grid_sample(v_n, g_q, mode="bilinear", padding_mode="zeros", align_corners=False)
-                fits = inplace and torch.result_type(sampled, w_q) == sampled.dtype  # e.g. not bf16 x fp32
-                cols.append((sampled.mul_(w_q) if fits else sampled * w_q).sum(-1))  # [n, C, q]
-            rows.append(cols[0] if len(cols) == 1 else torch.cat(cols, -1))
-        term = rows[0] if len(rows) == 1 else torch.cat(rows, 0)  # [B * M, C, Q]
-        out = term if out is None else out + term
+                term = _weighted_sum(sampled, w_q, inplace)  # [n, C, q]
+                if inplace:
+                    out[i * n_block:(i + 1) * n_block, :, j * q_block:(j + 1) * q_block] += term
+                else:
+                    cols.append(term)
+            if not inplace:
+                rows.append(cols[0] if len(cols) == 1 else torch.cat(cols, -1))
+        if not inplace:
+            term = rows[0] if len(rows) == 1 else torch.cat(rows, 0)  # [B * M, C, Q]
+            out = term if out is None else out + term
     return out.view(b, m, c, q).permute(0, 3, 1, 2).reshape(b, q, m * c)
+
+
+def _weighted_sum(sampled: torch.Tensor, weight: torch.Tensor, inplace: bool) -> torch.Tensor:
+    """Samples [n, C, P, q] x weights [n, 1, P, q] summed over the points -> [n, C, q].
+
+    In place where allowed (not e.g. bf16 samples x fp32 weights). One point (the valid-point
+    path samples one per query) is selected, not summed: a reduction over a dim of 1 costs a fill
+    and a pass over the block.
+    """
+    fits = inplace and torch.result_type(sampled, weight) == sampled.dtype
+    product = sampled.mul_(weight) if fits else sampled * weight
+    return product[:, :, 0] if product.shape[2] == 1 else product.sum(2)
 
 
 def flatten_levels(maps: list[torch.Tensor], num_heads: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -247,10 +301,10 @@ class DeformableAggregation(nn.Module):
         b, q, _ = query.shape
         logits = self.weights(query).view(b, q, self.g, self.v, self.l, self.k)
         mask = valid.permute(0, 2, 1, 3)[:, :, None, :, None, :]  # [B, Q, 1, V, 1, K]
-        # A finite fill instead of -inf: an all-masked row then softmaxes to uniform and is zeroed
-        # by the mask, instead of producing NaN in forward and backward.
+        # A finite fill instead of -inf: an all-masked row then softmaxes to uniform, whose weights
+        # the op ignores (`valid`), instead of producing NaN in forward and backward.
         logits = logits.masked_fill(~mask, torch.finfo(logits.dtype).min)
-        w = logits.flatten(3).softmax(-1).view_as(logits) * mask
+        w = logits.flatten(3).softmax(-1).view_as(logits)
         w = w.permute(0, 3, 1, 2, 4, 5).reshape(b * self.v, q, self.g, self.l, self.k)
         # the same points for every group and level: sampled without expanding them
         points = points.reshape(b * self.v, q, self.k, 2)
