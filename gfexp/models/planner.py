@@ -65,10 +65,11 @@ class Planner(nn.Module):
         if self.agent_head is not None:
             out.agent_boxes, out.agent_logits = self.agent_head(scene)
         if build_map and self.map_head is not None:
-            out.bev_logits = self.map_head(scene)  # log-probabilities: softmax(log p) = p
+            lidar = features.lidar_bev  # read only with model.map_params.lidar_refine
+            out.bev_logits = self.map_head(scene, lidar)  # log-probabilities: softmax(log p) = p
             if isinstance(self.map_head, GaussianMapHead):
                 out.bev_probs = out.bev_logits.exp()
-                out.bev_block_logits = self.map_head.earlier(scene)
+                out.bev_block_logits = self.map_head.earlier(scene, lidar)
         return out
 
     def loss(self, output: PlannerOutput, targets: Targets) -> dict[str, torch.Tensor]:

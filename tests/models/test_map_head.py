@@ -92,3 +92,93 @@ def test_cell_prior_renormalises_the_gaussian_map():
     far = centres.norm(dim=-1) > 12.0  # exact App. A: background beyond doubt, whatever the prior
     assert near.any() and bool((pick[near] == 3).all())
     assert bool((pick[far] == 0).all())
+
+
+def _objects_batch(g: torch.Generator, n: int = 4):
+    """Road everywhere, a few 1-cell pedestrians and 3 x 6-cell vehicles at random cells of the tiny
+    preset's target grid (1 m cells, as its LiDAR histogram's); the LiDAR sees each pedestrian's cell
+    and only the near row (smallest x) of each vehicle, as a roof LiDAR sees a car's near side."""
+    hb, wb = TINY.bev_hw
+    g_side = TINY.lidar_grid
+    labels = torch.ones(n, hb, wb, dtype=torch.long)
+    lidar = torch.zeros(n, 1, g_side, g_side)
+    fwd = lidar[:, 0, g_side // 2:]  # the target grid's cells (a view)
+    for b in range(n):
+        for _ in range(2):
+            r, c = int(torch.randint(2, hb - 5, (1,), generator=g)), int(torch.randint(2, wb - 8, (1,), generator=g))
+            labels[b, r:r + 3, c:c + 6] = 5
+            fwd[b, r, c:c + 6] = 0.6
+        for _ in range(3):
+            r, c = int(torch.randint(0, hb, (1,), generator=g)), int(torch.randint(0, wb, (1,), generator=g))
+            if labels[b, r, c] == 1:
+                labels[b, r, c] = 6
+                fwd[b, r, c] = 0.4
+    return labels, lidar
+
+
+def _fit_objects(lidar_refine: int, steps: int = 400) -> dict[str, float]:
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    spec = ReprSpec(dim=8, num_tokens=1, bev_channels=4, bev_hw=(16, 16))
+    head = ConvMapHead(spec, TINY, MapLossParams(hidden=16, lidar_refine=lidar_refine))
+    repr_ = SceneRepr(tokens=torch.zeros(4, 1, 8), positions=torch.zeros(4, 1, 2), status=torch.zeros(4, 8),
+                      bev=torch.ones(4, 4, 16, 16))  # the coarse BEV knows nothing of the objects
+    opt = torch.optim.Adam(head.parameters(), lr=3e-3)
+    for _ in range(steps):
+        labels, lidar = _objects_batch(g)
+        loss = sum(map_loss(head(repr_, lidar), labels, head.params).values())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    cm = ConfusionMatrix()
+    with torch.no_grad():
+        for _ in range(4):
+            labels, lidar = _objects_batch(g)
+            cm.update(head(repr_, lidar), labels)
+    iou = cm.iou()
+    return {"vehicle": float(iou[5]), "pedestrian": float(iou[6])}
+
+
+def test_lidar_refine_draws_one_cell_pedestrians_and_fills_vehicles_from_their_near_side():
+    """Issue 8: at the small preset a pedestrian is 1-2 target cells and the dense BEV has 3-4 m of
+    detail, so no trained map ever predicted one. The full-resolution refinement over the LiDAR
+    cells draws them, and fills a vehicle's box from the row the LiDAR sees."""
+    got = _fit_objects(lidar_refine=16)  # 0.89 / 0.62 when written; 0 pedestrians at 250 steps
+    assert got["vehicle"] > 0.8 and got["pedestrian"] > 0.4, got
+    blind = _fit_objects(lidar_refine=0)  # the coarse head: logits upsampled from 4 m cells
+    assert blind["vehicle"] < 0.2 and blind["pedestrian"] < 0.05, blind
+
+
+def test_lidar_refine_starts_as_the_coarse_map_and_needs_the_histogram():
+    spec = ReprSpec(dim=8, num_tokens=1, bev_channels=4, bev_hw=(16, 16))
+    torch.manual_seed(0)
+    coarse = ConvMapHead(spec, TINY, MapLossParams(hidden=16))
+    torch.manual_seed(0)
+    refined = ConvMapHead(spec, TINY, MapLossParams(hidden=16, lidar_refine=8))
+    repr_ = SceneRepr(tokens=torch.zeros(2, 1, 8), positions=torch.zeros(2, 1, 2), status=torch.zeros(2, 8),
+                      bev=torch.randn(2, 4, 16, 16))
+    lidar = torch.rand(2, 1, TINY.lidar_grid, TINY.lidar_grid)
+    assert torch.allclose(coarse(repr_), refined(repr_, lidar), atol=1e-6)
+    with pytest.raises(ValueError, match="lidar_refine"):
+        refined(repr_)
+
+
+@pytest.mark.parametrize("fusion", [("gaussian", dict(num_gaussians=16, dim=32, num_blocks=1, num_heads=4)),
+                                    ("bev", dict(dim=32, bev_size=8, num_layers=1, num_heads=4))])
+def test_the_planner_hands_the_lidar_histogram_to_a_refined_map_head(fusion):
+    from gfexp.configbase import Component
+    from gfexp.data.contract import Features, Targets, random_sample
+    from gfexp.models.config import PlannerConfig
+    from gfexp.models.planner import build_planner
+
+    samples = [random_sample(TINY, seed=i, token=f"s{i}") for i in range(2)]
+    feats, targets = Features.collate([s[0] for s in samples]), Targets.collate([s[1] for s in samples])
+    cfg = PlannerConfig(fusion=Component(name=fusion[0], params=fusion[1]), head=Component(name="mlp"),
+                        map_params={"lidar_refine": 4, "cell_prior": True})
+    planner = build_planner(cfg, TINY).train()
+    out = planner(feats)
+    assert out.bev_logits.shape == (2, NUM_BEV_CLASSES, *TINY.bev_hw)
+    assert torch.allclose(out.bev_logits.exp().sum(1), torch.ones(2, *TINY.bev_hw), atol=1e-4)
+    loss = planner.loss(out, targets)["total"]
+    loss.backward()
+    assert torch.isfinite(loss) and planner.map_head.refine.net[-1].weight.grad.abs().sum() > 0

@@ -108,6 +108,18 @@ class MapLossParams(Strict):
     # Off by default: neither TransFuser nor the paper has it, and runs trained before it still load.
     cell_prior: bool = Field(False, json_schema_extra=cite(
         "paper: App. A has no such term (off); on is gfexp's issue-8 learned per-cell prior"))
+    # Both heads: > 0 refines the map on the target grid's own cells with a residual conv stack of
+    # this width (3x3 convs dilated 1, 2, 4: 15 cells of receptive field) over the map's logits and
+    # the LiDAR histogram's cells under them (`Features.lidar_bev`, points above 0.2 m: vehicles,
+    # pedestrians, static objects; the histogram and the target share their cell size at every preset).
+    # At the small preset a pedestrian is 1-2 cells of 0.5 m and a vehicle ~4 x 9, while the dense
+    # backends' BEV carries 3.2-4 m of detail and the Gaussians are fewer than the agents' cells:
+    # without it pedestrians were never predicted and vehicles reached 22-48 % IoU (issue 8).
+    # The map then no longer depends on the scene representation alone (objects come mostly from
+    # the histogram), so off by default: neither the paper nor TransFuser has it.
+    lidar_refine: int = Field(0, ge=0, json_schema_extra=cite(
+        "paper: App. A, the map from the Gaussians alone (0); > 0 is gfexp's issue-8 full-resolution "
+        "LiDAR refinement (a U-Net-style skip at the target's cells)"))
 
 
 def map_loss(log_probs: torch.Tensor, labels: torch.Tensor, p: MapLossParams) -> dict[str, torch.Tensor]:
@@ -354,6 +366,46 @@ def cell_prior(params: MapLossParams, preset: Preset) -> CellPrior | None:
     return CellPrior(preset.bev_hw) if params.cell_prior else None
 
 
+def lidar_on_target(lidar_bev: torch.Tensor, bev_hw: tuple[int, int]) -> torch.Tensor:
+    """[B, 1, G, G] LiDAR histogram (axes x-bin from -32 m, y-bin from -32 m) -> [B, 1, Hb, Wb] on the
+    target grid (rows x from 0 to 32 m, columns y from -32 m): its forward half, averaged down to the
+    target's cells where they are coarser (at every preset they are the same size: a slice)."""
+    half = lidar_bev[:, :, lidar_bev.shape[2] // 2:, :]
+    return half if tuple(half.shape[2:]) == tuple(bev_hw) else F.adaptive_avg_pool2d(half, bev_hw)
+
+
+class LidarRefine(nn.Module):
+    """`lidar_refine`: logits [B, 7, Hb, Wb] + a residual from convs over them and the LiDAR cells.
+    The last conv starts at zero, so the refined map starts as the coarse one."""
+
+    def __init__(self, width: int, bev_hw: tuple[int, int]):
+        super().__init__()
+        self.bev_hw = bev_hw
+        c = NUM_BEV_CLASSES
+        self.net = nn.Sequential(
+            nn.Conv2d(c + 1, width, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(width, width, 3, padding=2, dilation=2), nn.ReLU(inplace=True),
+            nn.Conv2d(width, width, 3, padding=4, dilation=4), nn.ReLU(inplace=True),
+            nn.Conv2d(width, c, 1))
+        nn.init.zeros_(self.net[-1].weight)
+        nn.init.zeros_(self.net[-1].bias)
+
+    def forward(self, logits: torch.Tensor, lidar_bev: torch.Tensor) -> torch.Tensor:
+        lidar = lidar_on_target(lidar_bev.to(logits.dtype), self.bev_hw)
+        # log-probabilities of the Gaussian map reach -inf-like values far from every Gaussian; the
+        # convs see them clipped (the residual is added to the unclipped logits)
+        return logits + self.net(torch.cat([logits.clamp(min=-30.0), lidar], 1))
+
+
+def lidar_refine(params: MapLossParams, preset: Preset) -> LidarRefine | None:
+    return LidarRefine(params.lidar_refine, preset.bev_hw) if params.lidar_refine else None
+
+
+def _needs_lidar(refine: LidarRefine | None, lidar_bev: torch.Tensor | None) -> None:
+    if refine is not None and lidar_bev is None:
+        raise ValueError("model.map_params.lidar_refine needs the LiDAR histogram: call the map head with lidar_bev")
+
+
 class GaussianMapHead(nn.Module):
     """Map by Gaussian superposition on the exact target grid (paper App. A). No parameters."""
 
@@ -366,24 +418,29 @@ class GaussianMapHead(nn.Module):
         self.bev_hw = preset.bev_hw
         self.register_buffer("centres", target_grid_centres(preset).reshape(-1, 2), persistent=False)
         self.prior = cell_prior(params, preset)
+        self.refine = lidar_refine(params, preset)
 
-    def forward(self, repr: SceneRepr) -> torch.Tensor:
-        """SceneRepr with `gaussians` -> [B, 7, Hb, Wb] log-probabilities."""
-        return self.render(repr.gaussians)
+    def forward(self, repr: SceneRepr, lidar_bev: torch.Tensor | None = None) -> torch.Tensor:
+        """SceneRepr with `gaussians` (and the [B, 1, G, G] LiDAR histogram with `lidar_refine`)
+        -> [B, 7, Hb, Wb] log-probabilities."""
+        return self.render(repr.gaussians, lidar_bev)
 
-    def earlier(self, repr: SceneRepr) -> list[torch.Tensor]:
+    def earlier(self, repr: SceneRepr, lidar_bev: torch.Tensor | None = None) -> list[torch.Tensor]:
         """The maps of every encoder block but the last (`repr.block_gaussians[:-1]`), first to last;
         empty unless `block_decay` asks for them."""
         if self.params.block_decay is None:
             return []
-        return [self.render(g) for g in repr.block_gaussians[:-1]]
+        return [self.render(g, lidar_bev) for g in repr.block_gaussians[:-1]]
 
-    def render(self, gaussians: GaussianSet) -> torch.Tensor:
+    def render(self, gaussians: GaussianSet, lidar_bev: torch.Tensor | None = None) -> torch.Tensor:
         p = self.params
+        _needs_lidar(self.refine, lidar_bev)
         out = gaussian_superposition(gaussians, self.centres, chunk_pixels=p.chunk_pixels,
                                      opacity_in_background=p.opacity_in_background,
                                      use_checkpoint=p.checkpoint_chunks and self.training)
         out = out.reshape(out.shape[0], out.shape[1], *self.bev_hw)
+        if self.refine is not None:
+            out = torch.log_softmax(self.refine(out, lidar_bev), dim=1)
         return out if self.prior is None else self.prior(out)
 
 
@@ -418,9 +475,12 @@ class ConvMapHead(nn.Module):
         enc = torch.cat([phase.sin(), phase.cos()], -1).flatten(-2).permute(2, 0, 1)  # [4f, Hb, Wb]
         self.register_buffer("position", enc[None], persistent=False)
         self.prior = cell_prior(params, preset)
+        self.refine = lidar_refine(params, preset)
 
-    def forward(self, repr: SceneRepr) -> torch.Tensor:
-        """SceneRepr with `bev` -> [B, 7, Hb, Wb] log-probabilities."""
+    def forward(self, repr: SceneRepr, lidar_bev: torch.Tensor | None = None) -> torch.Tensor:
+        """SceneRepr with `bev` (and the [B, 1, G, G] LiDAR histogram with `lidar_refine`)
+        -> [B, 7, Hb, Wb] log-probabilities."""
+        _needs_lidar(self.refine, lidar_bev)
         bev = repr.bev
         b = bev.shape[0]
         if self.params.coord_channels:
@@ -434,6 +494,8 @@ class ConvMapHead(nn.Module):
         if self.cell_mlp is not None:
             position = self.position.expand(b, -1, -1, -1).to(out.dtype)
             sampled = self.cell_mlp(torch.cat([sampled, position], 1))
+        if self.refine is not None:
+            sampled = self.refine(sampled.float(), lidar_bev)
         return torch.log_softmax(sampled.float(), dim=1) if self.prior is None else self.prior(sampled)
 
 
