@@ -116,14 +116,14 @@ def _objects_batch(g: torch.Generator, n: int = 4):
     return labels, lidar
 
 
-def _fit_objects(lidar_refine: int, steps: int = 400) -> dict[str, float]:
+def _fit_objects(lidar_refine: int, steps: int = 400, lr: float = 3e-3) -> dict[str, float]:
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)
     spec = ReprSpec(dim=8, num_tokens=1, bev_channels=4, bev_hw=(16, 16))
     head = ConvMapHead(spec, TINY, MapLossParams(hidden=16, lidar_refine=lidar_refine))
     repr_ = SceneRepr(tokens=torch.zeros(4, 1, 8), positions=torch.zeros(4, 1, 2), status=torch.zeros(4, 8),
                       bev=torch.ones(4, 4, 16, 16))  # the coarse BEV knows nothing of the objects
-    opt = torch.optim.Adam(head.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(head.parameters(), lr=lr)
     for _ in range(steps):
         labels, lidar = _objects_batch(g)
         loss = sum(map_loss(head(repr_, lidar), labels, head.params).values())
@@ -143,10 +143,21 @@ def test_lidar_refine_draws_one_cell_pedestrians_and_fills_vehicles_from_their_n
     """Issue 8: at the small preset a pedestrian is 1-2 target cells and the dense BEV has 3-4 m of
     detail, so no trained map ever predicted one. The full-resolution refinement over the LiDAR
     cells draws them, and fills a vehicle's box from the row the LiDAR sees."""
-    got = _fit_objects(lidar_refine=16)  # 0.89 / 0.62 when written; 0 pedestrians at 250 steps
-    assert got["vehicle"] > 0.8 and got["pedestrian"] > 0.4, got
+    got = _fit_objects(lidar_refine=16)  # 1.0 / 0.96 when written
+    assert got["vehicle"] > 0.9 and got["pedestrian"] > 0.8, got
     blind = _fit_objects(lidar_refine=0)  # the coarse head: logits upsampled from 4 m cells
     assert blind["vehicle"] < 0.2 and blind["pedestrian"] < 0.05, blind
+
+
+def test_the_refinement_gain_lets_a_small_preset_run_move_its_logits(monkeypatch):
+    """At the small preset's lr 6e-4 and 228 steps the residual convs' output moves ~0.1 logit, as
+    the cell prior's did: no object is drawn. Scaled by GAIN = 10, vehicles are (pedestrians not yet:
+    they need ~400 steps at lr 3e-3)."""
+    from gfexp.models.heads import bev_map
+
+    assert _fit_objects(lidar_refine=16, steps=228, lr=6e-4)["vehicle"] > 0.6  # 0.72 when written
+    monkeypatch.setattr(bev_map.LidarRefine, "GAIN", 1.0)
+    assert _fit_objects(lidar_refine=16, steps=228, lr=6e-4)["vehicle"] < 0.1  # 0.0 when written
 
 
 def test_lidar_refine_starts_as_the_coarse_map_and_needs_the_histogram():

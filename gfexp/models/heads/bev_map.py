@@ -375,8 +375,12 @@ def lidar_on_target(lidar_bev: torch.Tensor, bev_hw: tuple[int, int]) -> torch.T
 
 
 class LidarRefine(nn.Module):
-    """`lidar_refine`: logits [B, 7, Hb, Wb] + a residual from convs over them and the LiDAR cells.
-    The last conv starts at zero, so the refined map starts as the coarse one."""
+    """`lidar_refine`: logits [B, 7, Hb, Wb] + GAIN x a residual from convs over them and the LiDAR
+    cells. The last conv starts at zero, so the refined map starts as the coarse one. GAIN as
+    `CellPrior`'s: unscaled, a small-preset run (228 steps at lr 6e-4) moved the residual by tenths of
+    a logit and drew no object (tests/models/test_map_head.py)."""
+
+    GAIN = 10.0
 
     def __init__(self, width: int, bev_hw: tuple[int, int]):
         super().__init__()
@@ -394,7 +398,7 @@ class LidarRefine(nn.Module):
         lidar = lidar_on_target(lidar_bev.to(logits.dtype), self.bev_hw)
         # log-probabilities of the Gaussian map reach -inf-like values far from every Gaussian; the
         # convs see them clipped (the residual is added to the unclipped logits)
-        return logits + self.net(torch.cat([logits.clamp(min=-30.0), lidar], 1))
+        return logits + self.GAIN * self.net(torch.cat([logits.clamp(min=-30.0), lidar], 1))
 
 
 def lidar_refine(params: MapLossParams, preset: Preset) -> LidarRefine | None:
