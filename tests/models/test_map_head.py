@@ -149,15 +149,11 @@ def test_lidar_refine_draws_one_cell_pedestrians_and_fills_vehicles_from_their_n
     assert blind["vehicle"] < 0.2 and blind["pedestrian"] < 0.05, blind
 
 
-def test_the_refinement_gain_lets_a_small_preset_run_move_its_logits(monkeypatch):
-    """At the small preset's lr 6e-4 and 228 steps the residual convs' output moves ~0.1 logit, as
-    the cell prior's did: no object is drawn. Scaled by GAIN = 10, vehicles are (pedestrians not yet:
-    they need ~400 steps at lr 3e-3)."""
-    from gfexp.models.heads import bev_map
-
-    assert _fit_objects(lidar_refine=16, steps=228, lr=6e-4)["vehicle"] > 0.6  # 0.72 when written
-    monkeypatch.setattr(bev_map.LidarRefine, "GAIN", 1.0)
-    assert _fit_objects(lidar_refine=16, steps=228, lr=6e-4)["vehicle"] < 0.1  # 0.0 when written
+def test_lidar_refine_draws_vehicles_at_a_small_preset_runs_budget():
+    """At the small preset's lr 6e-4 and 228 steps vehicles are drawn; pedestrians not yet (they need
+    ~400 steps at lr 3e-3). Fed the coarse logits instead of their probabilities, the convs drew
+    nothing here at GAIN 1 (0.0) and 0.72 at GAIN 10."""
+    assert _fit_objects(lidar_refine=16, steps=228, lr=6e-4)["vehicle"] > 0.6  # 0.77 when written
 
 
 def test_lidar_refine_starts_as_the_coarse_map_and_needs_the_histogram():
@@ -185,7 +181,7 @@ def test_the_planner_hands_the_lidar_histogram_to_a_refined_map_head(fusion):
     samples = [random_sample(TINY, seed=i, token=f"s{i}") for i in range(2)]
     feats, targets = Features.collate([s[0] for s in samples]), Targets.collate([s[1] for s in samples])
     cfg = PlannerConfig(fusion=Component(name=fusion[0], params=fusion[1]), head=Component(name="mlp"),
-                        map_params={"lidar_refine": 4, "cell_prior": True})
+                        map_params={"lidar_refine": 16, "cell_prior": True})
     planner = build_planner(cfg, TINY).train()
     out = planner(feats)
     assert out.bev_logits.shape == (2, NUM_BEV_CLASSES, *TINY.bev_hw)

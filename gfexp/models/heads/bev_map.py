@@ -396,9 +396,10 @@ class LidarRefine(nn.Module):
 
     def forward(self, logits: torch.Tensor, lidar_bev: torch.Tensor) -> torch.Tensor:
         lidar = lidar_on_target(lidar_bev.to(logits.dtype), self.bev_hw)
-        # log-probabilities of the Gaussian map reach -inf-like values far from every Gaussian; the
-        # convs see them clipped (the residual is added to the unclipped logits)
-        return logits + self.GAIN * self.net(torch.cat([logits.clamp(min=-30.0), lidar], 1))
+        # the convs see the coarse map's probabilities, in [0, 1] as the histogram's cells: fed its
+        # logits (std ~25 after a small-preset run, the Gaussian map's far field at -hundreds) they
+        # drowned the LiDAR channel and the residual came out the same on cells with and without points
+        return logits + self.GAIN * self.net(torch.cat([torch.softmax(logits, 1), lidar], 1))
 
 
 def lidar_refine(params: MapLossParams, preset: Preset) -> LidarRefine | None:
