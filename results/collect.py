@@ -28,6 +28,9 @@ BENCHES = {
     "params": ["params", "--preset", "paper"],
     "flops": ["flops", "--preset", "paper"],
     "latency": ["latency", "--preset", "tiny"],
+    "latency_paper": ["latency", "--preset", "paper"],  # issue 8's aims: vs_floor, vs_flatten
+    "train_tiny": ["train", "--preset", "tiny"],  # issue 8's aim: vs_flatten <= 2.5 at every preset
+    "train_small": ["train", "--preset", "small"],
     "score": ["score"],
     "orchestration": ["orchestration"],
 }
