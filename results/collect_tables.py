@@ -104,7 +104,7 @@ def machine(env: dict) -> str | None:
 
 
 def load_table(path: Path, store_root: Path | None) -> TableRuns:
-    from gfexp.eval.records import evaluation_dir, missing_costs
+    from gfexp.eval.records import evaluation_dir, is_cost_figure, missing_costs
     from gfexp.store import Store
     from gfexp.sweep import axes_label, load_sweep, table_axes
 
@@ -113,6 +113,7 @@ def load_table(path: Path, store_root: Path | None) -> TableRuns:
     rows, cols = table_axes(sweep.spec, sweep.axes)
     table = TableRuns(path.stem, shown_path(path), sweep, store)
     unmeasured = {run.id for run in missing_costs(sweep, store)}
+    shows_cost = sweep.spec.table is not None and any(is_cost_figure(e) for e in sweep.spec.table.extras)
     for run in sweep.evaluated:  # each (run, evaluation) a row shows; `evals:` axes show a run twice
         d = store.run_dir(run.id)
         status, env = read(d / "status.json"), read(d / "env.json")
@@ -124,7 +125,8 @@ def load_table(path: Path, store_root: Path | None) -> TableRuns:
             state = "trained, inference cost not measured"  # `gfexp run` measures it
         table.runs.append(RunInfo(run.id, label, run.axes["seed"], state,
                                   status.get("duration_s"), (env.get("git_commit") or "")[:7] or None,
-                                  machine(env), status.get("error"), cost_measured(store, run)))
+                                  machine(env), status.get("error"),
+                                  cost_measured(store, run) if shows_cost else None))
     return table
 
 
