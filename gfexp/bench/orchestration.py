@@ -49,6 +49,7 @@ def overhead_per_run(runs: int, sleep_s: float, root: Path) -> float:
     from gfexp.sweep import load_sweep
 
     sweep = load_sweep({
+        "name": "bench_orchestration",  # a dict has no file stem to name it
         "imports": ["gfexp.bench.orchestration"],
         "base": {"job": "bench_sleep", "train": {"max_steps_per_epoch": max(1, round(sleep_s * 1000))}},
         "seeds": list(range(runs)),

@@ -112,3 +112,11 @@ def test_bench_closed_loop(capsys):
     assert rate["unit"] == "sim s/s/core" and rate["value"] >= 1.0  # the issue's aim at the tiny preset
     assert figs["closed_loop/sim_s"]["value"] > 10.0 and "easy" in rate["note"]
     assert cli(["bench", "closed_loop", "--routes", "nope"]) == 2
+
+
+def test_bench_orchestration_overhead_runs_its_sweep(tmp_path):
+    """The overhead bench builds its sweep from a dict, which has no file stem to name it: it broke
+    when sweep names became required (`gfexp bench orchestration` exited 2)."""
+    from gfexp.bench.orchestration import overhead_per_run
+
+    assert overhead_per_run(2, 0.01, tmp_path / "store") > 0
