@@ -132,9 +132,9 @@ def load_table(path: Path, store_root: Path | None) -> TableRuns:
 
 def cost_measured(store, run) -> str | None:
     """Where a run's cost record (measured after training, `gfexp run`) was timed: commit, machine."""
-    from gfexp.eval.records import DEFINITION_JSON, cost_definition, find, record_key
+    from gfexp.eval.records import DEFINITION_JSON, cost_record_dir
 
-    where = find(store.run_dir(run.id), record_key(cost_definition(run.config)))
+    where = cost_record_dir(store, run)
     env = read(where / DEFINITION_JSON).get("measured_on", {}) if where is not None else {}
     if not env:
         return None

@@ -21,7 +21,6 @@ from gfexp.errors import UserError
 from gfexp.io import write_atomic
 
 
-
 def anchors_file(k: int) -> str:
     """The file name of a dataset's k-anchor vocabulary."""
     return f"anchors-k{k}.npy"

@@ -173,9 +173,9 @@ def record_costs(sweep, store) -> list[str]:
     errors = []
     for i, run in enumerate(todo):
         print(f"measuring the inference cost of {run.id} ({i + 1}/{len(todo)})", flush=True)
-        cfg = load_experiment(run.config, check_components=False)
         defn = records.cost_definition(run.config)
         try:
+            cfg = load_experiment(run.config, check_components=False)
             _record(store.run_dir(run.id), None, defn, lambda tmp: _write_cost(tmp, defn, inference_cost(cfg)))
         except Exception as exc:  # noqa: BLE001 - one failed measurement must not stop the others
             errors.append(f"inference cost of {run.id} failed: {type(exc).__name__}: {exc}")

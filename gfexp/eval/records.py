@@ -222,7 +222,7 @@ def run_metrics(store, run) -> dict:
     where = evaluation_dir(store, run)
     if where is None:
         return {}
-    figures = {**recorded_cost(store, run), **{k: v for k, v in own.items() if is_planner_figure(k)}}
+    figures = {**cost_figures(store, run, own), **{k: v for k, v in own.items() if is_planner_figure(k)}}
     record = own if where == store.run_dir(run.id) else read_json(where / METRICS_JSON)
     return {**figures, **record} if metrics_problem(record) is None else {}
 
@@ -264,11 +264,24 @@ def cost_definition(resolved: dict) -> dict:
             "preset": resolved["data"]["preset"]}
 
 
+def cost_record_dir(store, run) -> Path | None:
+    """The folder of a run's cost record (`eval/<key>/`), None until `gfexp run` measured it."""
+    return find(store.run_dir(run.id), record_key(cost_definition(run.config)))
+
+
 def recorded_cost(store, run) -> dict:
     """The figures of a run's cost record ({} when there is none, or it is damaged)."""
-    where = find(store.run_dir(run.id), record_key(cost_definition(run.config)))
-    record = {} if where is None else read_json(where / METRICS_JSON)
-    return record if where is not None and metrics_problem(record) is None else {}
+    where = cost_record_dir(store, run)
+    if where is None:
+        return {}
+    record = read_json(where / METRICS_JSON)
+    return record if metrics_problem(record) is None else {}
+
+
+def cost_figures(store, run, own: dict) -> dict:
+    """A run's inference cost: the figures of its own metrics `own` (job train_eval_cost), else its
+    cost record's (read only then); {} when it has neither."""
+    return {k: v for k, v in own.items() if is_cost_figure(k)} or recorded_cost(store, run)
 
 
 def missing_costs(sweep, store) -> list:
@@ -278,12 +291,6 @@ def missing_costs(sweep, store) -> list:
     table = sweep.spec.table
     if table is None or not any(is_cost_figure(name) for name in table.extras):
         return []
-    out = {}
-    for run in sweep.runs:
-        if (run.id in out or run.config.get("planner") or not store.run_dir(run.id).is_dir()
-                or store.state(run.id) != "done"):
-            continue
-        own = store.metrics(run.id) or {}
-        if not any(is_cost_figure(k) for k in own) and not recorded_cost(store, run):
-            out[run.id] = run
-    return list(out.values())
+    return [run for run in sweep.runs  # unique by id (gfexp.sweep checks)
+            if not run.config.get("planner") and store.run_dir(run.id).is_dir() and store.state(run.id) == "done"
+            and not cost_figures(store, run, store.metrics(run.id) or {})]
