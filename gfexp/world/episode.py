@@ -339,6 +339,24 @@ class Placer:
     def static(self, box, agent_type: int = AgentType.STATIC) -> None:
         self._statics.append((np.asarray(box, np.float64), int(agent_type)))
 
+    def shoulder_objects(self, lines: list[np.ndarray], per_100m: float, keep_out=lambda xy: False
+                         ) -> list[np.ndarray]:
+        """Cones (0.4 x 0.4 m, 3 in 5) and barriers (2.0 x 0.6 m) standing along parking lines [K, 3],
+        at least 5 m apart; returns the (x, y) of those placed, for parked cars to keep clear of."""
+        placed = []
+        if per_100m <= 0:
+            return placed
+        for line in lines:
+            s = self.rng.uniform(0, 100.0 / per_100m)
+            while s < len(line) - 5:
+                p = line[int(s)]
+                size = (0.4, 0.4) if self.rng.random() < 0.6 else (2.0, 0.6)
+                if not keep_out(p[:2]) and self._in_focus(p[:2]):
+                    self.static([p[0], p[1], p[2], *size])
+                    placed.append(p[:2].copy())
+                s += max(5.0, 100.0 / per_100m * self.rng.uniform(0.5, 1.5))
+        return placed
+
     def parked(self, lines: list[np.ndarray], per_100m: float, keep_out=lambda xy: False) -> None:
         """Parked cars (VEHICLE, standing still) along parking lines [K, 3], at least 7 m apart."""
         if per_100m <= 0:

@@ -59,6 +59,10 @@ class WorldConfig(Strict):
     traffic_density: float = Field(1.0, ge=0.0, le=4.0)  # vehicles per 100 m of lane
     pedestrian_density: float = Field(1.0, ge=0.0, le=5.0)  # pedestrians per 100 m of walkway
     parked_density: float = Field(1.0, ge=0.0, le=6.0)  # parked cars per 100 m of shoulder
+    # cones and barriers per 100 m of shoulder, in every scenario kind. 0 (the default, as before):
+    # only free driving and overtake place any, and NAVSIM's filter drops most overtakes, so the
+    # map's static-object class had 14 cells in the small train split (issue 8)
+    static_density: float = Field(0.0, ge=0.0, le=10.0)
     max_curvature: float = Field(1 / 150, ge=0.0, le=1 / 80)  # 1/m, curved roads
     arm_length: float = Field(160.0, ge=120.0, le=400.0)  # m, roads and intersection arms
 
@@ -155,7 +159,12 @@ def _placer(b: MapBuilder, rng, path: Path, s0: float, v: float) -> Placer:
 
 
 def _dressing(pl: Placer, b: MapBuilder, cfg: WorldConfig, keep_out=lambda xy: False) -> None:
-    pl.parked(b.parking, cfg.parked_density, keep_out)
+    objects = pl.shoulder_objects(b.parking, cfg.static_density, keep_out)
+
+    def clear(xy) -> bool:  # parked cars keep 4 m from the cones and barriers
+        return keep_out(xy) or any(float(np.hypot(*(xy - o))) < 4.0 for o in objects)
+
+    pl.parked(b.parking, cfg.parked_density, clear)
     pl.walkers(b.sidewalks, cfg.pedestrian_density)
 
 

@@ -217,3 +217,22 @@ def test_bad_mix_names_the_key(mix, key):
     assert e.value.key == key
     if key.endswith("mergee"):
         assert e.value.allowed == sorted(KINDS)
+
+
+@pytest.mark.parametrize("kind", ["merge", "emergency_cut_in"])
+def test_static_density_puts_cones_and_barriers_on_the_shoulders_of_any_kind(kind):
+    def statics(world):
+        rec = generate_episode(kind, 5, samples=1, world=world)[0]
+        return rec, rec.agent_boxes[rec.agent_types == AgentType.STATIC][:, 0]
+
+    _, none = statics(None)
+    rec, boxes = statics({"static_density": 4.0})
+    assert len(none) == 0 and len(boxes) >= 2  # these kinds placed none before the switch
+    assert {tuple(b) for b in np.round(boxes[:, 3:], 1)} <= {(0.4, 0.4), (2.0, 0.6)}
+    lanes = [shapely.LineString(lane.centerline) for lane in rec.map.lanes.values()]
+    widths = [lane.width for lane in rec.map.lanes.values()]
+    for x, y, *_ in boxes:  # beside the lanes, never on one: no planner has to steer around them
+        assert all(shapely.Point(x, y).distance(line) > w / 2 for line, w in zip(lanes, widths))
+    parked = rec.agent_boxes[(rec.agent_types == AgentType.VEHICLE) & (np.abs(rec.agent_velocity[:, 0]).sum(-1) == 0)]
+    for car in parked[:, 0]:
+        assert np.hypot(*(boxes[:, :2] - car[:2]).T).min() >= 4.0
