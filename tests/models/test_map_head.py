@@ -59,7 +59,8 @@ def test_cell_positions_let_the_map_learn_the_layout_and_thin_lines():
     got = _fit_layout(position_frequencies=8)
     assert got["walkway_road"] > 0.95 and got["centerline"] > 0.9
     coarse = _fit_layout(position_frequencies=0)  # CoordConv on the 4 m grid, upsampled logits
-    assert coarse["walkway_road"] > 0.9 and coarse["centerline"] < 0.5
+    # at best two columns for the line's one (IoU 0.5): seen below 0.5 on one machine, 0.5 on another
+    assert coarse["walkway_road"] > 0.9 and coarse["centerline"] <= 0.5
     blind = _fit_layout(position_frequencies=0, coord_channels=False)  # TransFuser's decoder
     assert blind["walkway_road"] < 0.8
 
@@ -149,11 +150,13 @@ def test_lidar_refine_draws_one_cell_pedestrians_and_fills_vehicles_from_their_n
     assert blind["vehicle"] < 0.2 and blind["pedestrian"] < 0.05, blind
 
 
-def test_lidar_refine_draws_vehicles_at_a_small_preset_runs_budget():
-    """At the small preset's lr 6e-4 and 228 steps vehicles are drawn; pedestrians not yet (they need
-    ~400 steps at lr 3e-3). Fed the coarse logits instead of their probabilities, the convs drew
-    nothing here at GAIN 1 (0.0) and 0.72 at GAIN 10."""
-    assert _fit_objects(lidar_refine=16, steps=228, lr=6e-4)["vehicle"] > 0.6  # 0.77 when written
+def test_lidar_refine_draws_vehicles_and_pedestrians_at_a_small_preset_runs_budget():
+    """At the small preset's lr 6e-4 and 228 steps. Fed the coarse logits instead of their
+    probabilities, the convs drew nothing here at GAIN 1 (0.0) and 0.72 at GAIN 10; over the
+    probabilities and the LiDAR cells alone at GAIN 10, vehicles 0.77 and pedestrians 0.0: the
+    products p * l and GAIN 30 draw both."""
+    got = _fit_objects(lidar_refine=16, steps=228, lr=6e-4)  # 0.98 / 0.21 when written
+    assert got["vehicle"] > 0.9 and got["pedestrian"] > 0.1, got
 
 
 def test_lidar_refine_starts_as_the_coarse_map_and_needs_the_histogram():

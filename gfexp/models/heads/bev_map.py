@@ -375,19 +375,21 @@ def lidar_on_target(lidar_bev: torch.Tensor, bev_hw: tuple[int, int]) -> torch.T
 
 
 class LidarRefine(nn.Module):
-    """`lidar_refine`: logits [B, 7, Hb, Wb] + GAIN x a residual from convs over them and the LiDAR
-    cells. The last conv starts at zero, so the refined map starts as the coarse one. GAIN as
-    `CellPrior`'s: unscaled, a small-preset run (228 steps at lr 6e-4) moved the residual by tenths of
-    a logit and drew no object (tests/models/test_map_head.py)."""
+    """`lidar_refine`: logits [B, 7, Hb, Wb] + GAIN x a residual from convs over the coarse map's
+    probabilities p, the LiDAR cells l and their products p * l (which class a point stands on: on
+    a walkway a pedestrian, on a shoulder a cone, on a lane a car). The last conv starts at zero, so
+    the refined map starts as the coarse one. On the toy of tests/models/test_map_head.py at a
+    small-preset run's budget (228 steps at lr 6e-4): GAIN 1 drew no object; GAIN 10 over (p, l)
+    vehicle / pedestrian IoU 0.77 / 0; GAIN 30 over (p, l, p * l) 0.98 / 0.21."""
 
-    GAIN = 10.0
+    GAIN = 30.0
 
     def __init__(self, width: int, bev_hw: tuple[int, int]):
         super().__init__()
         self.bev_hw = bev_hw
         c = NUM_BEV_CLASSES
         self.net = nn.Sequential(
-            nn.Conv2d(c + 1, width, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(2 * c + 1, width, 3, padding=1), nn.ReLU(inplace=True),
             nn.Conv2d(width, width, 3, padding=2, dilation=2), nn.ReLU(inplace=True),
             nn.Conv2d(width, width, 3, padding=4, dilation=4), nn.ReLU(inplace=True),
             nn.Conv2d(width, c, 1))
@@ -399,7 +401,8 @@ class LidarRefine(nn.Module):
         # the convs see the coarse map's probabilities, in [0, 1] as the histogram's cells: fed its
         # logits (std ~25 after a small-preset run, the Gaussian map's far field at -hundreds) they
         # drowned the LiDAR channel and the residual came out the same on cells with and without points
-        return logits + self.GAIN * self.net(torch.cat([torch.softmax(logits, 1), lidar], 1))
+        p = torch.softmax(logits, 1)
+        return logits + self.GAIN * self.net(torch.cat([p, lidar, p * lidar], 1))
 
 
 def lidar_refine(params: MapLossParams, preset: Preset) -> LidarRefine | None:
