@@ -1,5 +1,6 @@
 """Render results/learning.md (issue 8's evidence) from the store of sweeps/learning_small.yaml.
 
+    python results/learning.py --generate       # the sweep's datasets, timed once (results/learning/data.json)
     gfexp run sweeps/learning_small.yaml        # the runs (resumable; hours of CPU for 3 seeds)
     python results/learning.py                  # this page, from the store alone: nothing reruns
 
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -30,9 +32,7 @@ HEADS = ("mlp", "cascade")
 FLOORS = ("standstill", "constant_velocity", "ego_mlp")  # to beat by MARGIN EPDMS points
 REFERENCES = ("pdm_closed", "expert")
 MARGIN, MAX_STD, PRIOR_RATIO, SEEDS = 5.0, 3.0, 1.5, 3
-# The same sweep before the issue-8 fixes of the mlp head (status path, 10 m output units) and the map
-# heads (cell prior): its runs are still in the store, so the page shows what the fixes changed.
-BEFORE = "35097c4"
+MAX_WALL_MIN = 20.0  # one run, its data included
 
 
 def head_commit() -> str:
@@ -65,36 +65,44 @@ def load_runs(sweep_file: str, store_root: Path):
     return sweep, rows
 
 
-def load_before(store_root: Path):
-    """The rows of SWEEP (and its base) as they were at commit BEFORE, from the store."""
-    import subprocess
-    import tempfile
+def generate_data(sweep_file: str, out_dir: Path) -> dict:
+    """Generate the sweep's datasets (every run shares them) and record, once per dataset, how long
+    that took: a run's wall time in the store leaves data generation out, the issue's 20 minutes
+    include it. A dataset already on disk keeps its record; one without a record is not timed."""
+    import platform
+    import time
 
-    with tempfile.TemporaryDirectory() as tmp:
-        for rel in (SWEEP, "sweeps/base/small.yaml"):
-            text = subprocess.run(["git", "show", f"{BEFORE}:{rel}"], cwd=ROOT, capture_output=True,
-                                  text=True, check=True).stdout
-            (Path(tmp) / rel).parent.mkdir(parents=True, exist_ok=True)
-            (Path(tmp) / rel).write_text(text)
-        return load_runs(str(Path(tmp) / SWEEP), store_root)[1]
+    from gfexp.data.config import DataConfig
+    from gfexp.data.sources.synthetic import ensure_dataset
+    from gfexp.sweep import load_sweep
+
+    record_file = out_dir / "data.json"
+    records = json.loads(record_file.read_text()) if record_file.is_file() else {}
+    sweep = load_sweep(ROOT / sweep_file)
+    configs = {json.dumps(run.config["data"], sort_keys=True) for run in sweep.runs}
+    for text in sorted(configs):
+        data = DataConfig.model_validate(json.loads(text))
+        for split in ("train", "val", "test"):
+            start = time.perf_counter()
+            folder = ensure_dataset(data, split)
+            if folder.name not in records:
+                records[folder.name] = {"wall_s": round(time.perf_counter() - start, 1), "commit": head_commit(),
+                                        "machine": f"{platform.platform()}, {os.cpu_count()} cores",
+                                        "command": "python results/learning.py --generate"}
+    record_file.write_text(json.dumps(records, indent=1, sort_keys=True))
+    return records
 
 
-def before_table(before, now) -> list[str]:
-    """EPDMS, free-driving EPDMS, mIoU and centreline IoU per trained row, before and after the fixes."""
-    out = ["| planner | EPDMS before | EPDMS now | free driving before | free driving now | mIoU before "
-           "| mIoU now | centreline IoU before | centreline IoU now |", "| --- " * 9 + "|"]
+def data_wall_s(sweep, out_dir: Path) -> float:
+    """Seconds the datasets of the sweep's trained rows took to generate (nan: not recorded)."""
+    from gfexp.data.config import DataConfig
+    from gfexp.data.sources.synthetic import GeneratorConfig, dataset_dir
 
-    def cell(recs, key, scale=100):
-        done = [r for r in recs if r["state"] == "done"]
-        m, sd = stats([scale * r["metrics"].get(key, np.nan) for r in done])
-        return f"{mean_std(m, sd)} (n={len(done)})" if done else "–"
-
-    for backend in BACKENDS:
-        for head in HEADS:
-            b, n = before.get((backend, head), []), now.get((backend, head), [])
-            cells = [cell(x, k) for k in ("epdms", "epdms/free_driving", "miou", "iou/centerline") for x in (b, n)]
-            out.append(f"| {backend} + {head} | " + " | ".join(cells) + " |")
-    return out
+    record_file = out_dir / "data.json"
+    records = json.loads(record_file.read_text()) if record_file.is_file() else {}
+    data = DataConfig.model_validate(sweep.runs[0].config["data"])
+    names = [dataset_dir(GeneratorConfig.from_data_config(data, split), "").name for split in ("train", "val", "test")]
+    return float(sum(records[n]["wall_s"] for n in names)) if all(n in records for n in names) else np.nan
 
 
 def stats(values: list[float]) -> tuple[float, float]:
@@ -169,12 +177,13 @@ def verdict(ok: bool | None) -> str:
     return "pending" if ok is None else ("met" if ok else "**not met**")
 
 
-def render(sweep, rows, out_dir: Path, before=None) -> str:
+def render(sweep, rows, out_dir: Path) -> str:
     floors = {name: stats([100 * r["metrics"]["epdms"] for r in rows[(name, "mlp")] if r["state"] == "done"])
               for name in (*FLOORS, *REFERENCES)}
     lines = ["| planner | runs done | EPDMS | PDMS | floor margin | mIoU (prior) | IoU vehicle / centreline "
-             "| top-1 agreement (constant) | favourite anchor | wall / run | criteria (beat floors by 5, "
-             "std <= 3, mIoU >= 1.5 prior) |", "| --- " * 11 + "|"]
+             "| top-1 agreement (constant) | favourite anchor | wall / run (+ data) | criteria (beat floors by 5, "
+             f"std <= 3, mIoU >= 1.5 prior, run + data <= {MAX_WALL_MIN:.0f} min) |", "| --- " * 11 + "|"]
+    data_s = data_wall_s(sweep, out_dir)
     commits, hosts, walls = set(), set(), []
     for name in (*FLOORS, *REFERENCES):
         done = [r for r in rows[(name, "mlp")] if r["state"] == "done"]
@@ -207,34 +216,36 @@ def render(sweep, rows, out_dir: Path, before=None) -> str:
             ok_margin = None if not complete else bool(margin >= MARGIN)
             ok_std = None if not complete else bool(e_s <= MAX_STD)
             ok_map = None if not complete else bool(miou >= PRIOR_RATIO * prior and veh > 0 and cen > 0)
+            ok_wall = None if not complete or not np.isfinite(data_s) else bool(
+                (wall + data_s) / 60 <= MAX_WALL_MIN)
             anchors = f"{num(agree, '.0f')} % ({num(const, '.0f')} %)" if head == "cascade" and done else ""
             favourite = f"{num(fav, '.0f')} %" if head == "cascade" and done else ""
             lines.append(
                 f"| {backend} + {head} | {len(done)}/{len(recs)} | {mean_std(e_m, e_s)} | {num(p_m)} "
                 f"| {num(margin, '+.1f')} | {num(miou)} ({num(prior)}) | {num(veh)} / {num(cen)} | {anchors} "
-                f"| {favourite} | {num(wall / 60)} min | {verdict(ok_margin)}, {verdict(ok_std)}, {verdict(ok_map)} |")
+                f"| {favourite} | {num(wall / 60)} min (+ {num(data_s / 60)}) "
+                f"| {verdict(ok_margin)}, {verdict(ok_std)}, {verdict(ok_map)}, {verdict(ok_wall)} |")
+    from gfexp.data.sources.synthetic import GeneratorConfig
+
     curves = sorted(p.name for p in out_dir.glob("*.png"))
+    data = sweep.runs[0].config["data"]
+    test_scenes = data["test_scenes"]
+    per_scene = GeneratorConfig.model_fields["samples_per_scene"].default  # the sweeps' data blocks leave it
     return "\n".join([
         "# Do trained planners learn from their sensors? (issue 8)", "",
         f"Sweep `{SWEEP}` (the `small` preset: `sweeps/base/small.yaml`), run by `gfexp run {SWEEP}` with the "
         f"local engine, 2 runs at once with one thread each; this page by `python results/learning.py` from the "
-        "store alone. Test split: 60 scenes (120 samples) kept by NAVSIM's filter (`data.filter`: a constant-"
-        "velocity planner scoring PDMS above 0.8 drops a scene).", "",
+        f"store alone. Test split: {test_scenes} scenes ({test_scenes * per_scene} samples) kept by NAVSIM's "
+        "filter (`data.filter`: a constant-velocity planner scoring PDMS above 0.8 drops a scene).", "",
         f"Commit(s) of the runs: {', '.join(sorted(commits)) or '-'}; page and diagnoses rendered at commit "
-        f"{head_commit()}; machine: {', '.join(sorted(hosts)) or '-'}, "
-        "2 cores, no GPU; wall time per run (data generation excluded: the datasets were generated once, "
-        "before the sweep) in the table. EPDMS and PDMS in percent, mean ± sample std over the finished seeds; "
-        "floor margin = EPDMS minus the best of standstill, constant velocity and the ego-status MLP. "
-        f"Every figure is an evaluation by scorer {SCORER_VERSION} (`gfexp.eval.records`: runs trained earlier "
-        "were evaluated again; nothing retrained), which no longer lets the human filter forgive EC, as NAVSIM: "
-        "that lowered every EPDMS on this page by 3.0 to 4.2 points but constant velocity's (13.1 either way).", "",
+        f"{head_commit()}; machine: {', '.join(sorted(hosts)) or '-'}, 2 cores, no GPU. Wall time per run as the "
+        "store records it, and in brackets the datasets' generation, done once before the sweep by "
+        "`python results/learning.py --generate` (results/learning/data.json, 2 processes) and shared by "
+        "every run; a run alone would pay both. EPDMS and PDMS in percent, mean ± sample std over the finished "
+        "seeds; floor margin = EPDMS minus the best of standstill, constant velocity and the ego-status MLP. "
+        f"Every figure is an evaluation by scorer {SCORER_VERSION} (`gfexp.eval.records`).", "",
         *lines, "",
         "EPDMS per scenario kind (percent, mean over the finished seeds):", "", *per_kind(rows), "",
-        *([f"Before the issue-8 fixes of the mlp head (`status_to_trajectory`, `xy_scale_m: 10`) and of every "
-           f"map head (`cell_prior`): the same sweep at commit {BEFORE}, whose runs are still in the store "
-           "(docs/design.md, \"Making planners learn at CPU budgets\"; the mlp rows differ by all three, "
-           "the cascade rows by the cell prior only):", "", *before_table(before, rows), ""]
-          if before is not None else []),
         "Loss curves (train and validation total loss per epoch): " + (", ".join(
             f"[{c}](learning/{c})" for c in curves) or "none yet"), ""])
 
@@ -243,11 +254,15 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--sweep", default=SWEEP)
     parser.add_argument("--store", default=str(ROOT / "results/runs"))
+    parser.add_argument("--generate", action="store_true", help="generate the sweep's datasets, timed, and stop")
     args = parser.parse_args()
     out_dir = ROOT / "results" / "learning"
     out_dir.mkdir(parents=True, exist_ok=True)
+    if args.generate:
+        print(json.dumps(generate_data(args.sweep, out_dir), indent=1))
+        return 0
     sweep, rows = load_runs(args.sweep, Path(args.store))
-    text = render(sweep, rows, out_dir, before=load_before(Path(args.store)))
+    text = render(sweep, rows, out_dir)
     (ROOT / "results" / "learning.md").write_text(text)
     print(text)
     return 0

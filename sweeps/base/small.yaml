@@ -6,7 +6,10 @@
 # flatten keeps TransFuser's 64 tokens. Every backend samples the backbones' last three levels (as
 # the released code). Aim: one run, data included, within 20 minutes on 2 cores (results/learning.md).
 name: small
-data: {preset: small, train_scenes: 300, val_scenes: 20, test_scenes: 60}
+data: {preset: small, train_scenes: 300, val_scenes: 20, test_scenes: 60,
+       # cones and barriers on every road's shoulders: without them the filtered split had no
+       # static objects for the map to find (issue 8)
+       world: {static_density: 3.0}}
 model:
   image_backbone: {name: tiny_cnn, params: {width: 16, stem_stride: 2}}
   lidar_backbone: {name: tiny_cnn, params: {width: 16, stem_stride: 2}}
@@ -15,6 +18,8 @@ model:
     params: {num_gaussians: 128, dim: 64, num_blocks: 4, num_heads: 4, image_levels: [1, 2, 3], point_levels: [1, 2, 3]}
   head: {name: cascade, params: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4}}
   # a learned logit per class and map cell (issue 8): coarse grids cannot draw a 0.5 m centreline,
-  # and without it every map scored below each cell's most common training class
-  map_params: {cell_prior: true}
+  # and without it every map scored below each cell's most common training class. And the map
+  # refined on its own 0.5 m cells over the LiDAR histogram: a pedestrian or a cone is 1-2 of them,
+  # the backends' BEV carries 3.2-4 m of detail (docs/design.md, "Making planners learn")
+  map_params: {cell_prior: true, lidar_refine: 32}
 train: {epochs: 6, batch_size: 16, warmup_epochs: 1, lr: 6.0e-4, weight_decay: 1.0e-4}
