@@ -73,7 +73,7 @@ def generate_data(sweep_file: str, out_dir: Path) -> dict:
     import time
 
     from gfexp.data.config import DataConfig
-    from gfexp.data.sources.synthetic import ensure_dataset
+    from gfexp.data.sources.synthetic import GeneratorConfig, dataset_dir, ensure_dataset
     from gfexp.sweep import load_sweep
 
     record_file = out_dir / "data.json"
@@ -83,9 +83,10 @@ def generate_data(sweep_file: str, out_dir: Path) -> dict:
     for text in sorted(configs):
         data = DataConfig.model_validate(json.loads(text))
         for split in ("train", "val", "test"):
+            existed = dataset_dir(GeneratorConfig.from_data_config(data, split), data.root).is_dir()
             start = time.perf_counter()
             folder = ensure_dataset(data, split)
-            if folder.name not in records:
+            if folder.name not in records and not existed:
                 records[folder.name] = {"wall_s": round(time.perf_counter() - start, 1), "commit": head_commit(),
                                         "machine": f"{platform.platform()}, {os.cpu_count()} cores",
                                         "command": "python results/learning.py --generate"}
