@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from gfexp.errors import UserError
 from gfexp.report.significance import Bootstrap, compare_rows, row_scores
-from gfexp.report.table import _paper, build_table
+from gfexp.report.table import build_table, paper_numbers
 from gfexp.store import Store
 from gfexp.sweep import Sweep
 
@@ -67,7 +67,7 @@ def headline(sweep: Sweep) -> str:
     ordered = [m for m in HEADLINES if m in shown] + [m for m in shown if m not in HEADLINES]
     papered = set()
     if spec.paper is not None:
-        papered = {m for numbers in _paper(spec.paper, sweep.file).values() for m in numbers}
+        papered = {m for numbers in paper_numbers(spec.paper, sweep.file).values() for m in numbers}
     return next((m for m in ordered if m in papered), ordered[0])
 
 

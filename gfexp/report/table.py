@@ -253,7 +253,7 @@ def paper_by_row(paper: dict[str, dict[str, float]], rows: list[str],
     return out
 
 
-def _paper(source, sweep_file: str | None) -> dict[str, dict[str, float]]:
+def paper_numbers(source, sweep_file: str | None) -> dict[str, dict[str, float]]:
     """The paper's numbers: row label -> {metric: value}."""
     return _paper_source(source, sweep_file)[0]
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from gfexp.report.table import _paper
+from gfexp.report.table import paper_numbers
 from gfexp.sweep import load_sweep
 
 SWEEPS = sorted((Path(__file__).parents[2] / "sweeps").glob("*.yaml"))
@@ -27,7 +27,7 @@ def test_sweep_validates_and_expands(path):
     assert len({run.id for run in sweep.runs}) == len(sweep.runs)
     table = sweep.spec.table
     if table is not None and table.paper is not None:
-        paper = _paper(table.paper, str(path))
+        paper = paper_numbers(table.paper, str(path))
         labels = {run.axes[table.rows[0]] for run in sweep.runs}
         assert labels - NOT_IN_PAPER == set(map(str, paper)) - NOT_OURS, "the paper's numbers beside each row"
 
