@@ -6,8 +6,7 @@ On-disk layout of one dataset folder (written by a data source, `gfexp.data.sour
         manifest.json         source name, its config, token list, `complete` flag
         samples/<token>.npz   the tensors of one sample (compact dtypes, see `encode_sample`)
         records/<token>.npz   its SceneRecord (map, agents over time, lights, expert log, route)
-        anchors-k<K>.npy      K-means trajectory vocabulary [K, 8, 2] (train splits, `gfexp data anchors`;
-                              its sha256 in checksums.json, gfexp/data/anchors.py)
+        anchors.npy           K-means trajectory vocabulary [K, 8, 2] (train splits, `gfexp data anchors`)
 
 Every file a manifest lists (`files`: sha256 and size) is checked as it is read; one that differs is
 written again with its scene by the source that wrote it (`DataSource.repair`), and one that still differs is
