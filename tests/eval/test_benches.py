@@ -103,7 +103,9 @@ def test_bench_train_small_widths_are_the_small_sweeps_models():
         assert planner_config(run.axes["variant"], "mlp", "small") == want, run.axes
     bev = planner_config("bev", "cascade", "small")
     assert bev.fusion.params["bev_size"] == 20 and bev.head.params["num_anchors"] == 20
-    assert bev.map_params == {"cell_prior": True} and bev.image_backbone.params["width"] == 16
+    base = yaml.safe_load((sweeps / "base" / "small.yaml").read_text())
+    assert bev.map_params == base["model"]["map_params"] and bev.map_params["lidar_refine"] == 32
+    assert bev.image_backbone.params["width"] == 16
 
 
 def test_bench_closed_loop(capsys):
