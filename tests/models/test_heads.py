@@ -183,7 +183,11 @@ def test_gaussian_map_chunking_and_checkpointing_do_not_change_values_or_grads()
         out = gaussian_superposition(gg, xy, chunk_pixels=chunk, use_checkpoint=ckpt)
         out.sum().backward()
         results.append((out.detach(), means.grad))
-    assert torch.allclose(results[0][0], results[1][0]) and torch.allclose(results[0][1], results[1][1])
+    assert torch.allclose(results[0][0], results[1][0])
+    # chunks change the order of the gradient's sums over pixels (entries up to ~1e3): equal to
+    # float32 rounding of the largest entry, not of each (one machine gave 1.5324 against 1.5325)
+    grad, chunked = results[0][1], results[1][1]
+    torch.testing.assert_close(chunked, grad, rtol=1e-5, atol=1e-5 * grad.abs().max().item())
 
 
 def test_conv_map_head_samples_the_exact_target_grid():
