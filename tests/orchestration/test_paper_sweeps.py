@@ -12,7 +12,8 @@ SWEEPS = sorted((Path(__file__).parents[2] / "sweeps").glob("*.yaml"))
 RUNS = {"smoke": 6, "smoke_postproc": 6, "table4_ablation": 18, "table6_fusion": 9, "appendix_c_gaussians": 9,
         "appendix_c_blocks": 9, "appendix_c_stages": 9, "baselines": 5,
         "learning_small": 33, "table1_pdms": 24, "table2_epdms": 24, "postproc_smooth": 6,
-        "appendix_official": 15, "table3_closed_loop": 24, "head_scorer": 12}
+        "appendix_official": 15, "table3_closed_loop": 24, "head_scorer": 12,
+        "cascade_cls_weight_small": 2}
 # Rows of ours the paper has no number for (the baseline planners, our nearest to DiffusionDrive)
 # and the paper's rows we do not have (DiffusionDrive: no diffusion head here)
 NOT_IN_PAPER = {"standstill", "constant_velocity", "ego_mlp", "pdm_closed", "expert", "flatten_cascade"}
