@@ -65,6 +65,20 @@ def load_runs(sweep_file: str, store_root: Path):
     return sweep, rows
 
 
+def dataset_folders(data) -> dict[str, Path]:
+    """split -> the folder of a DataConfig's dataset (generated or not)."""
+    from gfexp.data.sources.synthetic import GeneratorConfig, dataset_dir
+
+    return {split: dataset_dir(GeneratorConfig.from_data_config(data, split), data.root)
+            for split in ("train", "val", "test")}
+
+
+def data_records(out_dir: Path) -> dict:
+    """Dataset folder name -> its generation record (results/learning/data.json)."""
+    record_file = out_dir / "data.json"
+    return json.loads(record_file.read_text()) if record_file.is_file() else {}
+
+
 def generate_data(sweep_file: str, out_dir: Path) -> dict:
     """Generate the sweep's datasets (every run shares them) and record, once per dataset, how long
     that took: a run's wall time in the store leaves data generation out, the issue's 20 minutes
@@ -73,36 +87,32 @@ def generate_data(sweep_file: str, out_dir: Path) -> dict:
     import time
 
     from gfexp.data.config import DataConfig
-    from gfexp.data.sources.synthetic import GeneratorConfig, dataset_dir, ensure_dataset
+    from gfexp.data.sources.synthetic import ensure_dataset
     from gfexp.sweep import load_sweep
 
-    record_file = out_dir / "data.json"
-    records = json.loads(record_file.read_text()) if record_file.is_file() else {}
+    records = data_records(out_dir)
     sweep = load_sweep(ROOT / sweep_file)
     configs = {json.dumps(run.config["data"], sort_keys=True) for run in sweep.runs}
     for text in sorted(configs):
         data = DataConfig.model_validate(json.loads(text))
-        for split in ("train", "val", "test"):
-            existed = dataset_dir(GeneratorConfig.from_data_config(data, split), data.root).is_dir()
+        for split, folder in dataset_folders(data).items():
+            existed = folder.is_dir()
             start = time.perf_counter()
-            folder = ensure_dataset(data, split)
+            ensure_dataset(data, split)
             if folder.name not in records and not existed:
                 records[folder.name] = {"wall_s": round(time.perf_counter() - start, 1), "commit": head_commit(),
                                         "machine": f"{platform.platform()}, {os.cpu_count()} cores",
                                         "command": "python results/learning.py --generate"}
-    record_file.write_text(json.dumps(records, indent=1, sort_keys=True))
+    (out_dir / "data.json").write_text(json.dumps(records, indent=1, sort_keys=True))
     return records
 
 
 def data_wall_s(sweep, out_dir: Path) -> float:
     """Seconds the datasets of the sweep's trained rows took to generate (nan: not recorded)."""
     from gfexp.data.config import DataConfig
-    from gfexp.data.sources.synthetic import GeneratorConfig, dataset_dir
 
-    record_file = out_dir / "data.json"
-    records = json.loads(record_file.read_text()) if record_file.is_file() else {}
-    data = DataConfig.model_validate(sweep.runs[0].config["data"])
-    names = [dataset_dir(GeneratorConfig.from_data_config(data, split), "").name for split in ("train", "val", "test")]
+    records = data_records(out_dir)
+    names = [f.name for f in dataset_folders(DataConfig.model_validate(sweep.runs[0].config["data"])).values()]
     return float(sum(records[n]["wall_s"] for n in names)) if all(n in records for n in names) else np.nan
 
 
@@ -185,7 +195,7 @@ def render(sweep, rows, out_dir: Path) -> str:
              "| top-1 agreement (constant) | favourite anchor | wall / run (+ data) | criteria (beat floors by 5, "
              f"std <= 3, mIoU >= 1.5 prior, run + data <= {MAX_WALL_MIN:.0f} min) |", "| --- " * 11 + "|"]
     data_s = data_wall_s(sweep, out_dir)
-    commits, hosts, walls = set(), set(), []
+    commits, hosts = set(), set()
     for name in (*FLOORS, *REFERENCES):
         done = [r for r in rows[(name, "mlp")] if r["state"] == "done"]
         m, s = floors[name]
@@ -199,7 +209,6 @@ def render(sweep, rows, out_dir: Path) -> str:
             for r in done:
                 commits.add(r["env"].get("git_commit", "?")[:7])
                 hosts.add(r["env"].get("platform", "?"))
-                walls.append(r["status"].get("duration_s") or np.nan)
                 curve(r, out_dir / f"{backend}-{head}-s{r['seed']}.png")
             e_m, e_s = stats([100 * r["metrics"]["epdms"] for r in done])
             p_m = stats([100 * r["metrics"]["pdms"] for r in done])[0]
