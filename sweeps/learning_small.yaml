@@ -35,7 +35,10 @@ zip:
     model.head:
       - {name: mlp, params: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256,
                              status_to_trajectory: true, xy_scale_m: 10.0}}
-      - {name: cascade, params: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4}}
+      # trajectory_weight 0.6 = DD's 12 / 20: the softmax score loss is ~20-50 x DD's focal term, so at
+      # DD's 12 the planning loss drowned the map's pull on the shared trunk (docs/design.md)
+      - {name: cascade, params: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4,
+                                 trajectory_weight: 0.6}}
 exclude:
   - {variant: [standstill, constant_velocity, ego_mlp, pdm_closed, expert], head: cascade}
 seeds: [0, 1, 2]

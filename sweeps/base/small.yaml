@@ -16,7 +16,9 @@ model:
   fusion:
     name: gaussian
     params: {num_gaussians: 128, dim: 64, num_blocks: 4, num_heads: 4, image_levels: [1, 2, 3], point_levels: [1, 2, 3]}
-  head: {name: cascade, params: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4}}
+  # trajectory_weight: DD's 12 / 20, the softmax score loss being ~20-50 x DD's focal term (issue 8)
+  head: {name: cascade, params: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4,
+                                 trajectory_weight: 0.6}}
   # a learned logit per class and map cell (issue 8): coarse grids cannot draw a 0.5 m centreline,
   # and without it every map scored below each cell's most common training class. And the map
   # refined on its own 0.5 m cells over the LiDAR histogram: a pedestrian or a cone is 1-2 of them,
