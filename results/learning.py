@@ -4,7 +4,8 @@
     gfexp run sweeps/learning_small.yaml        # the runs (resumable; hours of CPU for 3 seeds)
     python results/learning.py                  # this page, from the store alone: nothing reruns
 
-For every fusion backend x head: test EPDMS mean and std over the finished seeds beside the
+For every fusion backend x head and each post-processing level of the sweep (the plans as output, and
+through the cvxpy smoother): test EPDMS mean and std over the finished seeds beside the
 baseline planners' on the same split, map mIoU beside the no-input prior (each cell's most common
 training class), vehicle and centreline IoU, and for anchor heads the diagnosis of `gfexp diagnose`
 (top-1 agreement with the anchor nearest the expert, the share of the favourite anchor). Each of the
@@ -49,8 +50,8 @@ def load_runs(sweep_file: str, store_root: Path):
 
     sweep = load_sweep(ROOT / sweep_file)
     store = Store(store_root)
-    rows = defaultdict(list)  # (variant, head) -> [run records]
-    for run in sweep.runs:
+    rows = defaultdict(list)  # (variant, head, postproc) -> [run records]
+    for run in sweep.evaluated:
         d = store.run_dir(run.id)
         status = json.loads((d / "status.json").read_text()) if (d / "status.json").is_file() else {}
         rec = {"id": run.id, "axes": run.axes, "seed": run.config["seed"], "state": status.get("state", "new"),
@@ -61,7 +62,7 @@ def load_runs(sweep_file: str, store_root: Path):
             rec["env"] = json.loads((d / "env.json").read_text()) if (d / "env.json").is_file() else {}
             if not rec["metrics"]:
                 rec["state"] = "trained, evaluation not recorded"  # `gfexp run SWEEP` records it
-        rows[(run.axes["variant"], run.axes.get("head", "mlp"))].append(rec)
+        rows[(run.axes["variant"], run.axes.get("head", "mlp"), run.axes.get("postproc", "none"))].append(rec)
     return sweep, rows
 
 
@@ -168,14 +169,15 @@ def mean_std(m: float, s: float) -> str:
     return num(m) if not np.isfinite(s) else f"{num(m)} ± {num(s)}"
 
 
-def per_kind(rows) -> list[str]:
-    """EPDMS per scenario kind (mean over finished seeds) for every planner of the sweep."""
-    kinds = sorted({k.split("/", 1)[1] for recs in rows.values() for r in recs if r["state"] == "done"
-                    for k in r["metrics"] if k.startswith("epdms/")})
+def per_kind(rows, post: str) -> list[str]:
+    """EPDMS per scenario kind (mean over finished seeds) for every planner of the sweep under one
+    post-processing level."""
+    kinds = sorted({k.split("/", 1)[1] for key, recs in rows.items() if key[2] == post for r in recs
+                    if r["state"] == "done" for k in r["metrics"] if k.startswith("epdms/")})
     out = ["| planner | " + " | ".join(kinds) + " |", "| --- " * (len(kinds) + 1) + "|"]
     order = [(n, "mlp") for n in (*FLOORS, *REFERENCES)] + [(b, h) for b in BACKENDS for h in HEADS]
     for key in order:
-        done = [r for r in rows.get(key, []) if r["state"] == "done"]
+        done = [r for r in rows.get((*key, post), []) if r["state"] == "done"]
         if not done:
             continue
         cells = [num(stats([100 * r["metrics"].get(f"epdms/{k}", np.nan) for r in done])[0]) for k in kinds]
@@ -188,30 +190,34 @@ def verdict(ok: bool | None) -> str:
     return "pending" if ok is None else ("met" if ok else "**not met**")
 
 
-def render(sweep, rows, out_dir: Path) -> str:
-    floors = {name: stats([100 * r["metrics"]["epdms"] for r in rows[(name, "mlp")] if r["state"] == "done"])
+def criteria_table(rows, post: str, out_dir: Path, data_s: float) -> tuple[list[str], set, set]:
+    """The criteria table of one post-processing level: every planner's figures under it, the trained
+    rows held against the floors under the same level. Returns (lines, run commits, machines)."""
+    floors = {name: stats([100 * r["metrics"]["epdms"] for r in rows[(name, "mlp", post)] if r["state"] == "done"])
               for name in (*FLOORS, *REFERENCES)}
-    lines = ["| planner | runs done | EPDMS | PDMS | floor margin | mIoU (prior) | IoU vehicle / centreline "
+    lines = ["| planner | runs done | EPDMS | PDMS | HC | floor margin | mIoU (prior) | IoU vehicle / centreline "
              "| top-1 agreement (constant) | favourite anchor | wall / run (+ data) | criteria (beat floors by 5, "
-             f"std <= 3, mIoU >= 1.5 prior, run + data <= {MAX_WALL_MIN:.0f} min) |", "| --- " * 11 + "|"]
-    data_s = data_wall_s(sweep, out_dir)
+             f"std <= 3, mIoU >= 1.5 prior, run + data <= {MAX_WALL_MIN:.0f} min) |", "| --- " * 12 + "|"]
     commits, hosts = set(), set()
     for name in (*FLOORS, *REFERENCES):
-        done = [r for r in rows[(name, "mlp")] if r["state"] == "done"]
+        done = [r for r in rows[(name, "mlp", post)] if r["state"] == "done"]
         m, s = floors[name]
         pdms = stats([100 * r["metrics"]["pdms"] for r in done])[0]
-        lines.append(f"| {name} (baseline) | {len(done)}/{len(rows[(name, 'mlp')])} | {mean_std(m, s)} | "
-                     f"{num(pdms)} | | | | | | | |")
+        hc = stats([100 * r["metrics"]["hc"] for r in done])[0]
+        lines.append(f"| {name} (baseline) | {len(done)}/{len(rows[(name, 'mlp', post)])} | {mean_std(m, s)} | "
+                     f"{num(pdms)} | {num(hc)} | | | | | | | |")
     for backend in BACKENDS:
         for head in HEADS:
-            recs = rows[(backend, head)]
+            recs = rows[(backend, head, post)]
             done = [r for r in recs if r["state"] == "done"]
             for r in done:
                 commits.add(r["env"].get("git_commit", "?")[:7])
                 hosts.add(r["env"].get("platform", "?"))
-                curve(r, out_dir / f"{backend}-{head}-s{r['seed']}.png")
+                if post == "none":  # one curve per run, not per evaluation
+                    curve(r, out_dir / f"{backend}-{head}-s{r['seed']}.png")
             e_m, e_s = stats([100 * r["metrics"]["epdms"] for r in done])
             p_m = stats([100 * r["metrics"]["pdms"] for r in done])[0]
+            hc_m, hc_s = stats([100 * r["metrics"]["hc"] for r in done])
             diags = [diagnosis(r, out_dir) for r in done]
             miou = stats([100 * r["metrics"].get("miou", np.nan) for r in done])[0]
             prior = stats([100 * d["map"]["prior_miou"] for d in diags if d.get("map")])[0]
@@ -232,9 +238,27 @@ def render(sweep, rows, out_dir: Path) -> str:
             favourite = f"{num(fav, '.0f')} %" if head == "cascade" and done else ""
             lines.append(
                 f"| {backend} + {head} | {len(done)}/{len(recs)} | {mean_std(e_m, e_s)} | {num(p_m)} "
-                f"| {num(margin, '+.1f')} | {num(miou)} ({num(prior)}) | {num(veh)} / {num(cen)} | {anchors} "
-                f"| {favourite} | {num(wall / 60)} min (+ {num(data_s / 60)}) "
+                f"| {mean_std(hc_m, hc_s)} | {num(margin, '+.1f')} | {num(miou)} ({num(prior)}) | {num(veh)} / "
+                f"{num(cen)} | {anchors} | {favourite} | {num(wall / 60)} min (+ {num(data_s / 60)}) "
                 f"| {verdict(ok_margin)}, {verdict(ok_std)}, {verdict(ok_map)}, {verdict(ok_wall)} |")
+    return lines, commits, hosts
+
+
+# What each `evals.postproc` level of the sweep is, as the page's section titles say it
+POSTPROC_TITLES = {"none": "Plans as the planners output them (`eval.postproc: null`)",
+                   "smooth": "Every plan through the cvxpy smoother (`eval.postproc: smooth`, "
+                             "gfexp/postproc/smooth.py), floors included: the same checkpoints, evaluated again"}
+
+
+def render(sweep, rows, out_dir: Path) -> str:
+    data_s = data_wall_s(sweep, out_dir)
+    sections, commits, hosts = [], set(), set()
+    for post in sweep.axes.get("postproc", ["none"]):
+        lines, c, h = criteria_table(rows, post, out_dir, data_s)
+        commits |= c
+        hosts |= h
+        sections += [f"## {POSTPROC_TITLES.get(post, post)}", "", *lines, "",
+                     "EPDMS per scenario kind (percent, mean over the finished seeds):", "", *per_kind(rows, post), ""]
     from gfexp.data.sources.synthetic import GeneratorConfig
 
     curves = sorted(p.name for p in out_dir.glob("*.png"))
@@ -252,10 +276,10 @@ def render(sweep, rows, out_dir: Path) -> str:
         "store records it, and in brackets the datasets' generation, done once before the sweep by "
         "`python results/learning.py --generate` (results/learning/data.json, 2 processes) and shared by "
         "every run; a run alone would pay both. EPDMS and PDMS in percent, mean ± sample std over the finished "
-        "seeds; floor margin = EPDMS minus the best of standstill, constant velocity and the ego-status MLP. "
+        "seeds; HC (history comfort, an EPDMS term of weight 2 in 16) the same; floor margin = EPDMS minus the "
+        "best of standstill, constant velocity and the ego-status MLP under the same post-processing. "
         f"Every figure is an evaluation by scorer {SCORER_VERSION} (`gfexp.eval.records`).", "",
-        *lines, "",
-        "EPDMS per scenario kind (percent, mean over the finished seeds):", "", *per_kind(rows), "",
+        *sections,
         "Loss curves (train and validation total loss per epoch): " + (", ".join(
             f"[{c}](learning/{c})" for c in curves) or "none yet"), ""])
 

@@ -41,6 +41,11 @@ zip:
                                  trajectory_weight: 0.6}}
 exclude:
   - {variant: [standstill, constant_velocity, ego_mlp, pdm_closed, expert], head: cascade}
+# Every run evaluated twice: as planned, and through the cvxpy smoother (eval.postproc: smooth),
+# which trains nothing. The mlp rows' seed spread is their history comfort (HC 18-62 % over seeds:
+# whether the first 0.5 s continues the ego's motion), which the smoother takes out.
+evals:
+  postproc: {labels: [none, smooth], eval.postproc: [null, smooth]}
 seeds: [0, 1, 2]
 metrics:
   - {name: epdms, goal: max}
@@ -48,7 +53,7 @@ metrics:
   - {name: miou, goal: max}
 table:
   rows: [variant]
-  columns: [head]
+  columns: [postproc, head]
   metrics: [epdms, miou]
   scale: {epdms: 100, miou: 100}
   digits: 1
