@@ -15,15 +15,20 @@ variants:
       name: flatten
       params: {dim: 64, n_layer: 2, bev_downsample: 2, embd_pdrop: 0.0, attn_pdrop: 0.0, resid_pdrop: 0.0}
   gaussian: {}
-grid:
-  model.head.params.cls_weight: [0.2]
+# the whole head block, so that the base's trajectory_weight 0.6 (set since) stays out: these are
+# the runs at DD's 12 that the numbers above come from
+zip:
+  cls_weight:
+    labels: ["0.2"]
+    model.head:
+      - {name: cascade, params: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4, cls_weight: 0.2}}
 seeds: [0]
 metrics:
   - {name: epdms, goal: max}
   - {name: miou, goal: max}
 table:
   rows: [variant]
-  columns: [model.head.params.cls_weight]
+  columns: [cls_weight]
   metrics: [epdms, miou]
   scale: {epdms: 100, miou: 100}
   digits: 1
