@@ -196,7 +196,7 @@ def criteria_table(rows, post: str, out_dir: Path, data_s: float) -> tuple[list[
     floors = {name: stats([100 * r["metrics"]["epdms"] for r in rows[(name, "mlp", post)] if r["state"] == "done"])
               for name in (*FLOORS, *REFERENCES)}
     lines = ["| planner | runs done | EPDMS | PDMS | HC | floor margin | mIoU (prior) | IoU vehicle / centreline "
-             "| top-1 agreement (constant) | favourite anchor | wall / run (+ data) | criteria (beat floors by 5, "
+             "| top-1 agreement (constant) | favourite anchor | wall / run, mean and max (+ data) | criteria (beat floors by 5, "
              f"std <= 3, mIoU >= 1.5 prior, run + data <= {MAX_WALL_MIN:.0f} min) |", "| --- " * 12 + "|"]
     commits, hosts = set(), set()
     for name in (*FLOORS, *REFERENCES):
@@ -227,19 +227,21 @@ def criteria_table(rows, post: str, out_dir: Path, data_s: float) -> tuple[list[
             agree = stats([100 * d["anchors"]["top1_agreement"] for d in diags if d.get("anchors")])[0]
             const = stats([100 * d["anchors"]["constant_agreement"] for d in diags if d.get("anchors")])[0]
             fav = stats([100 * d["anchors"]["top_share"] for d in diags if d.get("anchors")])[0]
-            wall = stats([r["status"].get("duration_s") or np.nan for r in done])[0]
+            walls = [r["status"].get("duration_s") or np.nan for r in done]
+            wall = stats(walls)[0]
             complete = len(done) >= SEEDS
             ok_margin = None if not complete else bool(margin >= MARGIN)
             ok_std = None if not complete else bool(e_s <= MAX_STD)
             ok_map = None if not complete else bool(miou >= PRIOR_RATIO * prior and veh > 0 and cen > 0)
-            ok_wall = None if not complete or not np.isfinite(data_s) else bool(
-                (wall + data_s) / 60 <= MAX_WALL_MIN)
+            ok_wall = None if not complete or not np.isfinite(data_s) else bool(  # every run, not the mean
+                (max(walls) + data_s) / 60 <= MAX_WALL_MIN)
             anchors = f"{num(agree, '.0f')} % ({num(const, '.0f')} %)" if head == "cascade" and done else ""
             favourite = f"{num(fav, '.0f')} %" if head == "cascade" and done else ""
             lines.append(
                 f"| {backend} + {head} | {len(done)}/{len(recs)} | {mean_std(e_m, e_s)} | {num(p_m)} "
                 f"| {mean_std(hc_m, hc_s)} | {num(margin, '+.1f')} | {num(miou)} ({num(prior)}) | {num(veh)} / "
-                f"{num(cen)} | {anchors} | {favourite} | {num(wall / 60)} min (+ {num(data_s / 60)}) "
+                f"{num(cen)} | {anchors} | {favourite} | {num(wall / 60)} / {num(max(walls, default=np.nan) / 60)} min "
+                f"(+ {num(data_s / 60)}) "
                 f"| {verdict(ok_margin)}, {verdict(ok_std)}, {verdict(ok_map)}, {verdict(ok_wall)} |")
     return lines, commits, hosts
 

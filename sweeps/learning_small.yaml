@@ -43,7 +43,7 @@ exclude:
   - {variant: [standstill, constant_velocity, ego_mlp, pdm_closed, expert], head: cascade}
 # Every run evaluated twice: as planned, and through the cvxpy smoother (eval.postproc: smooth),
 # which trains nothing. The mlp rows' seed spread is their history comfort (HC 18-62 % over seeds:
-# whether the first 0.5 s continues the ego's motion), which the smoother takes out.
+# whether the first 0.5 s continues the ego's motion), which the smoother mostly takes out.
 evals:
   postproc: {labels: [none, smooth], eval.postproc: [null, smooth]}
 seeds: [0, 1, 2]
