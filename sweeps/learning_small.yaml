@@ -2,8 +2,9 @@
 # Each fusion backend x {mlp, cascade} at the `small` scale, 3 seeds, beside the baseline planners
 # on the same filtered test split. results/learning.md is rendered from this sweep's store.
 # The opt-in fixes of issue 8 are on (docs/design.md, "Making planners learn at CPU budgets"):
-# here the mlp head's direct status path and 10 m output units; in the small base every map head's
-# learned per-cell prior and LiDAR refinement, and cones and barriers on every shoulder. Without
+# here the mlp head's direct status path and 10 m output units and the cascade's planning loss at
+# DD's 12 / 20; in the small base every map head's learned per-cell prior and LiDAR refinement, and
+# cones and barriers on every shoulder. Without
 # the first three (this file at commit 35097c4) the mlp rows drove every scene at the training
 # set's mean speed and every map scored below the no-input prior.
 #
