@@ -1,0 +1,34 @@
+# Does a stronger class balance lift the maps of flatten and gaussian to 1.5 x the prior?
+# (docs/design.md, "What issue 8's criteria still need", item 1: their weak classes are walkway,
+# static objects and vehicles.) The map CE weighs each class by its batch frequency^-class_balance;
+# the small base uses 0.5, learning_small's flatten / gaussian + mlp rows are its reference.
+# One seed; CPU about 25 min for both runs, two at once.
+#   gfexp run sweeps/map_class_balance_small.yaml
+name: map_class_balance_small
+base: base/small.yaml
+variants:
+  flatten:
+    model.fusion:
+      name: flatten
+      params: {dim: 64, n_layer: 2, bev_downsample: 2, embd_pdrop: 0.0, attn_pdrop: 0.0, resid_pdrop: 0.0}
+  gaussian: {}
+zip:
+  head:
+    labels: [mlp]
+    model.head:
+      - {name: mlp, params: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256,
+                             status_to_trajectory: true, xy_scale_m: 10.0}}
+grid:
+  model.map_params.class_balance: [0.75]
+seeds: [0]
+metrics:
+  - {name: epdms, goal: max}
+  - {name: miou, goal: max}
+table:
+  rows: [variant]
+  columns: [model.map_params.class_balance]
+  metrics: [epdms, miou]
+  scale: {epdms: 100, miou: 100}
+  digits: 1
+  caption: "Map class balance at the small scale (one seed)"
+engine: {name: local, jobs: 2}
