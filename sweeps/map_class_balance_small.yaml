@@ -21,7 +21,7 @@ zip:
       - {name: mlp, params: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256,
                              status_to_trajectory: true, xy_scale_m: 10.0}}
 grid:
-  model.map_params.class_balance: [0.75]
+  model.map_params.class_balance: [0.25, 0.75]
 seeds: [0]
 metrics:
   - {name: epdms, goal: max}
