@@ -7,12 +7,10 @@
 # CPU: about 10 (flatten) and 15 (gaussian) minutes per run, two at once.
 #   gfexp run sweeps/cascade_traj_weight_small.yaml
 name: cascade_traj_weight_small
-base: base/small.yaml
+# the small scale's component sizes (sweeps/scales/small.yaml), as learning_small's runs
+extends: [scales/small.yaml]
 variants:
-  flatten:
-    model.fusion:
-      name: flatten
-      params: {dim: 64, n_layer: 2, bev_downsample: 2, embd_pdrop: 0.0, attn_pdrop: 0.0, resid_pdrop: 0.0}
+  flatten: {model.fusion: {name: flatten}}
   gaussian: {}
 grid:
   model.head.params.trajectory_weight: [0.6, 2.4]

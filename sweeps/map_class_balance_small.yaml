@@ -9,19 +9,16 @@
 # (pedestrians 0); EPDMS 78.9 / 77.1.
 #   gfexp run sweeps/map_class_balance_small.yaml
 name: map_class_balance_small
-base: base/small.yaml
+# the small scale's component sizes (sweeps/scales/small.yaml), as learning_small's runs
+extends: [scales/small.yaml]
 variants:
-  flatten:
-    model.fusion:
-      name: flatten
-      params: {dim: 64, n_layer: 2, bev_downsample: 2, embd_pdrop: 0.0, attn_pdrop: 0.0, resid_pdrop: 0.0}
+  flatten: {model.fusion: {name: flatten}}
   gaussian: {}
 zip:
   head:
     labels: [mlp]
     model.head:
-      - {name: mlp, params: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256,
-                             status_to_trajectory: true, xy_scale_m: 10.0}}
+      - {name: mlp}
 grid:
   model.map_params.class_balance: [0.25, 0.75]
 seeds: [0]

@@ -6,19 +6,16 @@
 # CPU: about 10 (flatten) and 15 (gaussian) minutes per run, two at once.
 #   gfexp run sweeps/mlp_traj_weight_small.yaml
 name: mlp_traj_weight_small
-base: base/small.yaml
+# the small scale's component sizes (sweeps/scales/small.yaml), as learning_small's runs
+extends: [scales/small.yaml]
 variants:
-  flatten:
-    model.fusion:
-      name: flatten
-      params: {dim: 64, n_layer: 2, bev_downsample: 2, embd_pdrop: 0.0, attn_pdrop: 0.0, resid_pdrop: 0.0}
+  flatten: {model.fusion: {name: flatten}}
   gaussian: {}
 zip:
   trajectory_weight:
     labels: ["5"]
     model.head:
-      - {name: mlp, params: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256,
-                             status_to_trajectory: true, xy_scale_m: 10.0, trajectory_weight: 5.0}}
+      - {name: mlp, params: {trajectory_weight: 5.0}}
 seeds: [0]
 metrics:
   - {name: epdms, goal: max}
