@@ -190,13 +190,16 @@ def verdict(ok: bool | None) -> str:
     return "pending" if ok is None else ("met" if ok else "**not met**")
 
 
-def criteria_table(rows, post: str, out_dir: Path, data_s: float) -> tuple[list[str], set, set]:
+def criteria_table(rows, post: str, out_dir: Path, data_s: float,
+                   draw_curves: bool = True) -> tuple[list[str], set, set]:
     """The criteria table of one post-processing level: every planner's figures under it, the trained
-    rows held against the floors under the same level. Returns (lines, run commits, machines)."""
+    rows held against the floors under the same level; each run's loss curves are drawn where
+    `draw_curves` (once per run, not per evaluation). Returns (lines, run commits, machines)."""
     floors = {name: stats([100 * r["metrics"]["epdms"] for r in rows[(name, "mlp", post)] if r["state"] == "done"])
               for name in (*FLOORS, *REFERENCES)}
     lines = ["| planner | runs done | EPDMS | PDMS | HC | floor margin | mIoU (prior) | IoU vehicle / centreline "
-             "| top-1 agreement (constant) | favourite anchor | wall / run, mean and max (+ data) | criteria (beat floors by 5, "
+             "| top-1 agreement (constant) | favourite anchor | wall / run, mean and max (+ data) "
+             "| criteria (beat floors by 5, "
              f"std <= 3, mIoU >= 1.5 prior, run + data <= {MAX_WALL_MIN:.0f} min) |", "| --- " * 12 + "|"]
     commits, hosts = set(), set()
     for name in (*FLOORS, *REFERENCES):
@@ -213,7 +216,7 @@ def criteria_table(rows, post: str, out_dir: Path, data_s: float) -> tuple[list[
             for r in done:
                 commits.add(r["env"].get("git_commit", "?")[:7])
                 hosts.add(r["env"].get("platform", "?"))
-                if post == "none":  # one curve per run, not per evaluation
+                if draw_curves:
                     curve(r, out_dir / f"{backend}-{head}-s{r['seed']}.png")
             e_m, e_s = stats([100 * r["metrics"]["epdms"] for r in done])
             p_m = stats([100 * r["metrics"]["pdms"] for r in done])[0]
@@ -228,19 +231,19 @@ def criteria_table(rows, post: str, out_dir: Path, data_s: float) -> tuple[list[
             const = stats([100 * d["anchors"]["constant_agreement"] for d in diags if d.get("anchors")])[0]
             fav = stats([100 * d["anchors"]["top_share"] for d in diags if d.get("anchors")])[0]
             walls = [r["status"].get("duration_s") or np.nan for r in done]
-            wall = stats(walls)[0]
+            wall, slowest = stats(walls)[0], float(np.max(walls)) if walls else np.nan  # nan: a run lacks its time
             complete = len(done) >= SEEDS
             ok_margin = None if not complete else bool(margin >= MARGIN)
             ok_std = None if not complete else bool(e_s <= MAX_STD)
             ok_map = None if not complete else bool(miou >= PRIOR_RATIO * prior and veh > 0 and cen > 0)
             ok_wall = None if not complete or not np.isfinite(data_s) else bool(  # every run, not the mean
-                (max(walls) + data_s) / 60 <= MAX_WALL_MIN)
+                (slowest + data_s) / 60 <= MAX_WALL_MIN)
             anchors = f"{num(agree, '.0f')} % ({num(const, '.0f')} %)" if head == "cascade" and done else ""
             favourite = f"{num(fav, '.0f')} %" if head == "cascade" and done else ""
             lines.append(
                 f"| {backend} + {head} | {len(done)}/{len(recs)} | {mean_std(e_m, e_s)} | {num(p_m)} "
                 f"| {mean_std(hc_m, hc_s)} | {num(margin, '+.1f')} | {num(miou)} ({num(prior)}) | {num(veh)} / "
-                f"{num(cen)} | {anchors} | {favourite} | {num(wall / 60)} / {num(max(walls, default=np.nan) / 60)} min "
+                f"{num(cen)} | {anchors} | {favourite} | {num(wall / 60)} / {num(slowest / 60)} min "
                 f"(+ {num(data_s / 60)}) "
                 f"| {verdict(ok_margin)}, {verdict(ok_std)}, {verdict(ok_map)}, {verdict(ok_wall)} |")
     return lines, commits, hosts
@@ -255,8 +258,9 @@ POSTPROC_TITLES = {"none": "Plans as the planners output them (`eval.postproc: n
 def render(sweep, rows, out_dir: Path) -> str:
     data_s = data_wall_s(sweep, out_dir)
     sections, commits, hosts = [], set(), set()
-    for post in sweep.axes.get("postproc", ["none"]):
-        lines, c, h = criteria_table(rows, post, out_dir, data_s)
+    levels = sweep.axes.get("postproc", ["none"])
+    for post in levels:
+        lines, c, h = criteria_table(rows, post, out_dir, data_s, draw_curves=post == levels[0])
         commits |= c
         hosts |= h
         sections += [f"## {POSTPROC_TITLES.get(post, post)}", "", *lines, "",
