@@ -105,34 +105,45 @@ def dense_sampling():
 COMPACT_BELOW = 0.5
 
 
+def valid_first(valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """[R, N] bool -> (sel [R, E] indices into N, each row's valid ones first in order, padded to the
+    largest row count E with invalid ones; keep [R, E], False at the padding), or None where some
+    row has more than COMPACT_BELOW of its entries valid (sample densely then)."""
+    if not valid.numel():
+        return None
+    count = int(valid.sum(1).max())
+    if count > COMPACT_BELOW * valid.shape[1]:
+        return None
+    count = max(count, 1)  # a batch with no valid point samples one (weight 0) per row
+    # valid points first, each row in its own order (a stable sort of the 0/1 "invalid" flags)
+    sel = (~valid).to(torch.uint8).argsort(dim=1, stable=True)[:, :count]
+    return sel, valid.gather(1, sel)
+
+
 def _sample_valid(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start_index: torch.Tensor,
                   points: torch.Tensor, valid: torch.Tensor, attention_weights: torch.Tensor) -> torch.Tensor | None:
     """`ms_deform_attn_shared` over the valid points only (their weights [B, Q, M, L, P] are ignored elsewhere).
 
-    Each batch row's valid points, in order, are gathered to the front (padded to the largest count
-    with invalid ones, whose weights are zeroed), sampled as E queries of one point each, and each
-    query's sum is added back (index_add) over its points. Masked points contribute exactly 0 to
-    the output and get exactly 0 gradient in the dense op too, so only the order of the sums
-    changes. None (sample densely) where more than COMPACT_BELOW of some row's points are valid.
+    Each batch row's valid points, in order, are gathered to the front (`valid_first`), sampled as
+    E queries of one point each, and each query's sum is added back (index_add) over its points.
+    Masked points contribute exactly 0 to the output and get exactly 0 gradient in the dense op
+    too, so only the order of the sums changes. None (sample densely) where more than
+    COMPACT_BELOW of some row's points are valid.
     """
     b, _, m, c = value.shape
     q, p = points.shape[1], points.shape[2]
     n_lvl = attention_weights.shape[3]
-    flat = valid.reshape(b, q * p)
-    if not flat.numel():
+    compact = valid_first(valid.reshape(b, q * p))
+    if compact is None:
         return None
-    count = int(flat.sum(1).max())
-    if count > COMPACT_BELOW * q * p:
-        return None
-    count = max(count, 1)  # a batch with no valid point samples one (weight 0) per row
-    # valid points first, each row in its own order (a stable sort of the 0/1 "invalid" flags)
-    sel = (~flat).to(torch.uint8).argsort(dim=1, stable=True)[:, :count]  # [B, E] indices into Q * P
+    sel, keep = compact
+    count = sel.shape[1]
     pts = points.reshape(b, q * p, 2).gather(1, sel[..., None].expand(b, count, 2))
     query, point = torch.div(sel, p, rounding_mode="floor"), sel % p
     batch = torch.arange(b, device=sel.device)[:, None]
     # indexed in place ([B, E, M, L]): permuting all the weights to gather them read and wrote ~8x more
     weights = attention_weights[batch, query, :, :, point].view(b, count, m, n_lvl, 1)
-    weights = weights * flat.gather(1, sel).view(b, count, 1, 1, 1)  # the padding
+    weights = weights * keep.view(b, count, 1, 1, 1)  # the padding
     sampled = ms_deform_attn_shared(value, spatial_shapes, level_start_index, pts[:, :, None], weights)
     rows = (query + q * batch).flatten()
     out = sampled.new_zeros(b * q, m * c).index_add(0, rows, sampled.reshape(b * count, m * c))
@@ -260,9 +271,13 @@ class MSDeformAttn(nn.Module):
         """query [B, Q, D], reference [B, Q, 2] (x, y) in [0, 1], value [B, S, D] -> [B, Q, D]."""
         b, q, _ = query.shape
         v = self.value_proj(value).view(b, value.shape[1], self.m, -1)
-        offsets = self.sampling_offsets(query).view(b, q, self.m, self.l, self.p, 2)
-        cells = spatial_shapes.flip(-1).to(query.dtype)  # (W_l, H_l): offsets are in cells
-        loc = reference[:, :, None, None, None, :] + offsets / cells[None, None, None, :, None, :]
+        # offsets are in cells: x 1 / (W_l, H_l), as one factor per output of the linear layer. The
+        # same product broadcast over [B, Q, M, L, P, 2] took 7x longer (a strided inner loop of 2),
+        # 22 ms a layer of the bev backend at the paper preset (inference, 1 thread).
+        per_cell = 1.0 / spatial_shapes.flip(-1).to(query.dtype)  # [L, 2]
+        per_cell = per_cell[None, :, None, :].expand(self.m, self.l, self.p, 2).reshape(-1)
+        loc = (self.sampling_offsets(query) * per_cell).view(b, q, -1, 2) + reference[:, :, None, :]
+        loc = loc.view(b, q, self.m, self.l, self.p, 2)
         weights = self.attention_weights(query).view(b, q, self.m, self.l * self.p).softmax(-1)
         out = ms_deform_attn(v, spatial_shapes, level_start_index, loc, weights.view(b, q, self.m, self.l, self.p))
         return self.output_proj(out)
@@ -300,10 +315,15 @@ class DeformableAggregation(nn.Module):
         """
         b, q, _ = query.shape
         logits = self.weights(query).view(b, q, self.g, self.v, self.l, self.k)
+        compact = None if value.is_cuda or _DENSE.get() else valid_first(valid.reshape(b * self.v, q * self.k))
+        if compact is not None:
+            out = self._aggregate_valid(logits, points, value, spatial_shapes, level_start_index, *compact)
+            return self.output_proj(out)
         mask = valid.permute(0, 2, 1, 3)[:, :, None, :, None, :]  # [B, Q, 1, V, 1, K]
         # A finite fill instead of -inf: an all-masked row then softmaxes to uniform, whose weights
-        # the op ignores (`valid`), instead of producing NaN in forward and backward.
-        logits = logits.masked_fill(~mask, torch.finfo(logits.dtype).min)
+        # the op ignores (`valid`), instead of producing NaN in forward and backward. In place: the
+        # linear layer's backward does not need its output.
+        logits = logits.masked_fill_(~mask, torch.finfo(logits.dtype).min)
         w = logits.flatten(3).softmax(-1).view_as(logits)
         w = w.permute(0, 3, 1, 2, 4, 5).reshape(b * self.v, q, self.g, self.l, self.k)
         # the same points for every group and level: sampled without expanding them
@@ -311,6 +331,39 @@ class DeformableAggregation(nn.Module):
         out = ms_deform_attn_shared(value, spatial_shapes, level_start_index, points, w,
                                     valid=valid.reshape(b * self.v, q, self.k))
         return self.output_proj(out.view(b, self.v, q, -1).sum(1))
+
+    def _aggregate_valid(self, logits: torch.Tensor, points: torch.Tensor, value: torch.Tensor,
+                         spatial_shapes: torch.Tensor, level_start_index: torch.Tensor, sel: torch.Tensor,
+                         keep: torch.Tensor) -> torch.Tensor:
+        """The aggregation over the valid points only, softmax included: [B, Q, D].
+
+        `valid_first` picked them per (batch, view) row: sel [B * V, E] into Q * K, keep [B * V, E]
+        False at the padding. Each one's logits [G, L] are gathered, softmaxed with the other valid
+        points of its (batch, query, group) (max and normaliser scattered per owner), sampled as a
+        query of one point, and added into its owner. The dense path's value up to the order of
+        the sums: its masked points weigh exactly 0. A multi-view aggregation masks most points
+        (a bev cell sees one or two of three cameras), and at the paper preset the dense softmax
+        over all of them (4.9 M logits a bev layer) with its masked fill and permuted copy took
+        longer than sampling the valid ones.
+        """
+        b, q, g, v, n_lvl, k = logits.shape
+        count = sel.shape[1]
+        row = torch.arange(b * v, device=sel.device)[:, None]  # [B * V, 1] = batch * V + view
+        query, point = torch.div(sel, k, rounding_mode="floor"), sel % k
+        owner = (torch.div(row, v, rounding_mode="floor") * q + query).flatten()  # [B * V * E] batch * Q + query
+        c = logits[torch.div(row, v, rounding_mode="floor"), query, :, row % v, :, point]  # [B * V, E, G, L]
+        lowest = torch.finfo(c.dtype).min  # the padding's logits, as the dense path's masked ones
+        c = c.reshape(-1, g, n_lvl).masked_fill(~keep.reshape(-1, 1, 1), lowest)
+        with torch.no_grad():  # a softmax's shift: no gradient
+            peak = c.new_full((b * q, g), lowest).scatter_reduce_(0, owner[:, None].expand(-1, g), c.amax(-1), "amax")
+        e = (c - peak[owner][..., None]).exp() * keep.reshape(-1, 1, 1)  # 0 at the padding, never inf
+        den = e.new_zeros(b * q, g).index_add(0, owner, e.sum(-1))  # >= 1 where its owner has a valid point
+        w = e / torch.where(den > 0, den, 1.0)[owner][..., None]
+        pts = points.reshape(b * v, q * k, 2).gather(1, sel[..., None].expand(-1, -1, 2))
+        sampled = ms_deform_attn_shared(value, spatial_shapes, level_start_index, pts[:, :, None],
+                                        w.view(b * v, count, g, n_lvl, 1))  # [B * V, E, D]
+        out = sampled.new_zeros(b * q, sampled.shape[-1]).index_add(0, owner, sampled.reshape(b * v * count, -1))
+        return out.view(b, q, -1)
 
 
 def project_points(points: torch.Tensor, lidar2img: torch.Tensor, image_hw: tuple[int, int],

@@ -1,0 +1,38 @@
+# Does a wider LiDAR refinement lift the maps of flatten and gaussian to 1.5 x the prior?
+# (docs/design.md, "What issue 8's criteria still need", item 1: their weak classes are walkway,
+# static objects and vehicles, and static objects and vehicles come mostly from the LiDAR cells the
+# refinement reads.) The small base refines at width 32; learning_small's flatten / gaussian rows
+# are its reference (seed 0, mIoU at 32: mlp 59.8 / 60.2 %, cascade 58.3 / 58.3 %).
+# One seed; CPU about 30 min (four runs, two at once). Seed 0, at 64 (d201e74 + the deformable
+# aggregation's compact softmax, which changes only the order of sums): mlp 62.1 / 63.6 %
+# (walkway 84 / 88 %, static objects 35 / 39 %, vehicles 58 / 63 %), so both clear 1.5 x the
+# prior (60.6 %); cascade 60.6 / 59.3 %, the cascade's planning pull still costs 1.5-4 points.
+# EPDMS 77.6 / 76.4 (mlp), 79.1 / 80.5 (cascade). Wall per run 9.6-17.4 min (the refinement's
+# wider convs add ~3 min to a gaussian run).
+#   gfexp run sweeps/map_lidar_refine_small.yaml
+name: map_lidar_refine_small
+# the small scale's component sizes (sweeps/scales/small.yaml), as learning_small's runs
+extends: [scales/small.yaml]
+variants:
+  flatten: {model.fusion: {name: flatten}}
+  gaussian: {}
+zip:
+  head:
+    labels: [mlp, cascade]
+    model.head:
+      - {name: mlp}
+      - {name: cascade}
+grid:
+  model.map_params.lidar_refine: [64]
+seeds: [0]
+metrics:
+  - {name: epdms, goal: max}
+  - {name: miou, goal: max}
+table:
+  rows: [variant]
+  columns: [head]
+  metrics: [epdms, miou]
+  scale: {epdms: 100, miou: 100}
+  digits: 1
+  caption: "LiDAR refinement width at the small scale (one seed)"
+engine: {name: local, jobs: 2}
