@@ -18,10 +18,12 @@ variants:
   gaussian: {}
 zip:
   head:
-    labels: [mlp, cascade]
+    labels: [mlp, cascade, cascade_tw0.3]
     model.head:
       - {name: mlp}
       - {name: cascade}
+      # half the small scale's planning pull on the trunk (trajectory_weight 0.6 = DD's 12 / 20)
+      - {name: cascade, params: {trajectory_weight: 0.3}}
 grid:
   model.map_params.lidar_refine: [64]
 seeds: [0]
