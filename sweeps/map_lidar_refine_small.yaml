@@ -18,12 +18,13 @@ variants:
   gaussian: {}
 zip:
   head:
-    labels: [mlp, cascade, cascade_tw0.3]
+    labels: [mlp, cascade, cascade_tw0.3, cascade_tw0.15]
     model.head:
       - {name: mlp}
       - {name: cascade}
       # half the small scale's planning pull on the trunk (trajectory_weight 0.6 = DD's 12 / 20)
       - {name: cascade, params: {trajectory_weight: 0.3}}
+      - {name: cascade, params: {trajectory_weight: 0.15}}
 grid:
   model.map_params.lidar_refine: [64]
 seeds: [0]
