@@ -15,6 +15,7 @@ import importlib
 import sys
 
 import gfexp
+from gfexp.allocator import keep_freed_memory
 from gfexp.errors import RunFailure, UserError
 
 # Writes that fail for want of room: a clear line and exit 1 (every file is written atomically, so
@@ -67,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"gfexp: error: unknown command {name!r}; allowed: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
+    keep_freed_memory()  # before torch allocates anything (gfexp/allocator.py)
     module = importlib.import_module(COMMANDS[name][0])
     parser = argparse.ArgumentParser(prog=f"gfexp {name}", description=COMMANDS[name][1])
     module.add_arguments(parser)

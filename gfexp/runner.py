@@ -28,6 +28,7 @@ import sys
 import traceback
 from pathlib import Path
 
+from gfexp.allocator import keep_freed_memory
 from gfexp.errors import UserError
 from gfexp.registry import JOB
 from gfexp.io import stale_temps, write_json
@@ -93,6 +94,7 @@ def environment() -> dict:
         # runs in: autocast is CUDA-only (`train.amp`), so CPU runs are fp32
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "cpu_count": os.cpu_count(),
         "cpu_precision": "float32",
+        "allocator": keep_freed_memory(),  # glibc keeps freed blocks for reuse (gfexp/allocator.py)
         "git_commit": os.environ.get("GFEXP_GIT_COMMIT") or _git_commit(),
     }
 
@@ -175,5 +177,6 @@ def main(argv: list[str] | None = None) -> int:
     if len(argv) != 1:
         print("usage: python -m gfexp.runner RUN_DIR", file=sys.stderr)
         return 2
+    keep_freed_memory()
     return execute(Path(argv[0]))
 

@@ -15,6 +15,7 @@ import os
 import platform
 from dataclasses import asdict, dataclass
 
+from gfexp.allocator import keep_freed_memory
 from gfexp.errors import UserError
 
 BENCHES = {
@@ -65,6 +66,7 @@ def machine_info() -> dict:
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+        "allocator": keep_freed_memory(),  # applied at the CLI's start (gfexp/allocator.py)
     }
     return info
 

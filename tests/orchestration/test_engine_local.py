@@ -49,6 +49,7 @@ def test_failures_are_recorded_and_the_sweep_goes_on(write_sweep, tmp_path):
         assert (run_dir / name).is_file(), name
     env = json.loads((run_dir / "env.json").read_text())
     assert env["versions"]["gfexp"] and env["device"] == "cpu" and "python" in env
+    assert env["allocator"].startswith("glibc") or "default" in env["allocator"]  # what gfexp/allocator.py did
     assert store.query("SELECT count(*) FROM runs WHERE state = 'done'") == [(2,)]
 
 
