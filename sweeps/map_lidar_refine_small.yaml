@@ -3,12 +3,18 @@
 # static objects and vehicles, and static objects and vehicles come mostly from the LiDAR cells the
 # refinement reads.) The small base refines at width 32; learning_small's flatten / gaussian rows
 # are its reference (seed 0, mIoU at 32: mlp 59.8 / 60.2 %, cascade 58.3 / 58.3 %).
-# One seed; CPU about 30 min (four runs, two at once). Seed 0, at 64 (d201e74 + the deformable
-# aggregation's compact softmax, which changes only the order of sums): mlp 62.1 / 63.6 %
-# (walkway 84 / 88 %, static objects 35 / 39 %, vehicles 58 / 63 %), so both clear 1.5 x the
-# prior (60.6 %); cascade 60.6 / 59.3 %, the cascade's planning pull still costs 1.5-4 points.
-# EPDMS 77.6 / 76.4 (mlp), 79.1 / 80.5 (cascade). Wall per run 9.6-17.4 min (the refinement's
-# wider convs add ~3 min to a gaussian run).
+# One seed; CPU about 15 min per head (two runs at once). Seed 0 at 64, mIoU flatten / gaussian
+# (EPDMS in brackets):
+#   mlp                      62.1 / 63.6 %  (77.6 / 76.4)  walkway 84 / 88 %, static objects 35 / 39 %
+#   cascade, tw 0.6 (base)   60.6 / 59.3 %  (79.1 / 80.5)
+#   cascade, tw 0.3          60.9 / 61.5 %  (80.3 / 80.5)  top-1 agreement 40 % (gaussian)
+#   cascade, tw 0.15         60.3 / 61.7 %  (80.3 / 79.4)
+# So at 64 every row clears 1.5 x the prior (60.6 %) at seed 0, the cascade's only at tw 0.3 or
+# below, and by under a point; halving the planning pull again gains nothing. Runs at d201e74 with
+# 0a2eee4's deformable-attention edits then uncommitted (mlp, cascade at 0.6), 4e47e32 (tw 0.3)
+# and 7b0988f (tw 0.15); those edits change only the order of sums.
+# Wall per run 9.6-17.4 min (the refinement's wider convs add ~3 min to a gaussian run).
+# Seeds 1 and 2 of the tw 0.3 rows: sweeps/map_refine_cascade_seeds_small.yaml.
 #   gfexp run sweeps/map_lidar_refine_small.yaml
 name: map_lidar_refine_small
 # the small scale's component sizes (sweeps/scales/small.yaml), as learning_small's runs
