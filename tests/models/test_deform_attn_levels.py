@@ -169,13 +169,16 @@ def test_sampling_only_the_valid_points_matches(case, fraction):
     torch.testing.assert_close(got_grads[2][mask], want_grads[2][mask], rtol=1e-5, atol=1e-5)
 
 
-def test_multiview_aggregation_gathering_valid_points_matches_dense(monkeypatch):
-    """The module's output and every gradient (query, maps, points) equal the dense sampling's."""
+@pytest.mark.parametrize("spread", [1.0, 300.0])  # 300: logits hundreds apart, masked ones the largest too
+def test_multiview_aggregation_gathering_valid_points_matches_dense(monkeypatch, spread):
+    """The module's output and every gradient (query, maps, points) equal the dense sampling's,
+    whose softmax runs over every point with the masked ones filled: the gathered softmax's shift
+    must come from the valid points alone, or exp() underflows where a masked logit is far larger."""
     import gfexp.models.ops.deform_attn as mod
 
     torch.manual_seed(0)
     agg = DeformableAggregation(dim=16, num_groups=4, num_levels=2, num_points=6, num_views=3)
-    torch.nn.init.normal_(agg.weights.weight)
+    torch.nn.init.normal_(agg.weights.weight, std=spread)
     shapes, starts = torch.tensor([[6, 8], [3, 4]]), torch.tensor([0, 48])
     base = (torch.randn(2, 5, 16), torch.rand(2, 3, 5, 6, 2) * 1.2 - 0.1, torch.randn(2 * 3, 60, 4, 4))
     valid = torch.rand(2, 3, 5, 6) < 0.2

@@ -349,9 +349,10 @@ class DeformableAggregation(nn.Module):
         b, q, g, v, n_lvl, k = logits.shape
         count = sel.shape[1]
         row = torch.arange(b * v, device=sel.device)[:, None]  # [B * V, 1] = batch * V + view
+        batch, view = torch.div(row, v, rounding_mode="floor"), row % v
         query, point = torch.div(sel, k, rounding_mode="floor"), sel % k
-        owner = (torch.div(row, v, rounding_mode="floor") * q + query).flatten()  # [B * V * E] batch * Q + query
-        c = logits[torch.div(row, v, rounding_mode="floor"), query, :, row % v, :, point]  # [B * V, E, G, L]
+        owner = (batch * q + query).flatten()  # [B * V * E]: the (batch, query) each point belongs to
+        c = logits[batch, query, :, view, :, point]  # [B * V, E, G, L]
         lowest = torch.finfo(c.dtype).min  # the padding's logits, as the dense path's masked ones
         c = c.reshape(-1, g, n_lvl).masked_fill(~keep.reshape(-1, 1, 1), lowest)
         with torch.no_grad():  # a softmax's shift: no gradient
