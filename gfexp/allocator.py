@@ -6,8 +6,9 @@ serves such blocks with a fresh mmap, or trims the heap's top once enough of it 
 next block of the same size faults every page in again and the kernel zeroes it: copies of 26 MB
 ran at 1-2 GB/s in the bev backend's profile. `keep_freed_memory` raises glibc's mmap threshold to
 its largest value (32 MB) and its trim threshold to 2 GB, so freed blocks are reused as they are.
-It changes no result, only speed and the process's resident memory (which stays at its peak, as
-under jemalloc or tcmalloc, the allocators PyTorch's CPU tuning guides preload). Set
+It changes no result, only speed and the process's resident memory, which stays near its peak
+(jemalloc and tcmalloc, the allocators PyTorch's CPU tuning guides preload, cache freed blocks
+likewise). Set
 GFEXP_KEEP_FREED_MEMORY=0 to leave glibc's defaults (to measure the difference).
 
 Called once at the start of `gfexp` commands and of each run's process; runs and benches record
