@@ -14,7 +14,7 @@
 # 0a2eee4's deformable-attention edits then uncommitted (mlp, cascade at 0.6), 4e47e32 (tw 0.3)
 # and 7b0988f (tw 0.15); those edits change only the order of sums.
 # Wall per run 9.6-17.4 min (the refinement's wider convs add ~3 min to a gaussian run).
-# Seeds 1 and 2 of the tw 0.3 rows: sweeps/map_refine_cascade_seeds_small.yaml.
+# Seeds 1 and 2 of the mlp and tw 0.3 rows: sweeps/map_refine_seeds_small.yaml.
 #   gfexp run sweeps/map_lidar_refine_small.yaml
 name: map_lidar_refine_small
 # the small scale's component sizes (sweeps/scales/small.yaml), as learning_small's runs

@@ -14,7 +14,7 @@ RUNS = {"smoke": 6, "smoke_postproc": 6, "table4_ablation": 18, "table6_fusion":
         "learning_small": 33, "table1_pdms": 24, "table2_epdms": 24, "postproc_smooth": 6,
         "appendix_official": 15, "table3_closed_loop": 24, "head_scorer": 12,
         "cascade_cls_weight_small": 2, "cascade_traj_weight_small": 4, "mlp_traj_weight_small": 2, "map_class_balance_small": 4,
-        "map_lidar_refine_small": 8, "map_refine_cascade_seeds_small": 4}
+        "map_lidar_refine_small": 8, "map_refine_seeds_small": 8}
 # Rows of ours the paper has no number for (the baseline planners, our nearest to DiffusionDrive)
 # and the paper's rows we do not have (DiffusionDrive: no diffusion head here)
 NOT_IN_PAPER = {"standstill", "constant_velocity", "ego_mlp", "pdm_closed", "expert", "flatten_cascade"}
@@ -62,14 +62,14 @@ def test_head_scorer_shares_the_mlp_and_cascade_runs_of_learning_small():
     assert sorted(set(scorer)) == ["refined", "vocabulary"] and len(scorer) == 6
 
 
-def test_the_cascade_seed_sweep_repeats_the_refine_pilots_rows():
-    """Seeds 1 and 2 of map_refine_cascade_seeds_small are the seed-0 tw 0.3 rows of map_lidar_refine_small."""
+def test_the_seed_sweep_repeats_the_refine_pilots_rows():
+    """Seeds 1 and 2 of map_refine_seeds_small are map_lidar_refine_small's seed-0 mlp and tw 0.3 rows."""
     pilot, seeds = (load_sweep(SWEEPS[0].parent / f"{n}.yaml") for n in ("map_lidar_refine_small",
-                                                                           "map_refine_cascade_seeds_small"))
+                                                                           "map_refine_seeds_small"))
 
     def without_seed(run):
         return {k: v for k, v in run.config.items() if k not in ("seed", "train", "name")}, run.config["train"] | {"seed": None}
 
-    rows = [without_seed(r) for r in pilot.runs if r.axes["head"] == "cascade_tw0.3"]
-    assert len(rows) == 2 and all(without_seed(r) in rows for r in seeds.runs)
+    rows = [without_seed(r) for r in pilot.runs if r.axes["head"] in ("cascade_tw0.3", "mlp")]
+    assert len(rows) == 4 and all(without_seed(r) in rows for r in seeds.runs)
     assert {str(r.axes["seed"]) for r in seeds.runs} == {"1", "2"}
