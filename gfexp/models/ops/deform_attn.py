@@ -138,16 +138,25 @@ def _sample_valid(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start
         return None
     sel, keep = compact
     count = sel.shape[1]
-    pts = points.reshape(b, q * p, 2).gather(1, sel[..., None].expand(b, count, 2))
     query, point = torch.div(sel, p, rounding_mode="floor"), sel % p
     batch = torch.arange(b, device=sel.device)[:, None]
     # indexed in place ([B, E, M, L]): permuting all the weights to gather them read and wrote ~8x more
     weights = attention_weights[batch, query, :, :, point].view(b, count, m, n_lvl, 1)
     weights = weights * keep.view(b, count, 1, 1, 1)  # the padding
-    sampled = ms_deform_attn_shared(value, spatial_shapes, level_start_index, pts[:, :, None], weights)
-    rows = (query + q * batch).flatten()
-    out = sampled.new_zeros(b * q, m * c).index_add(0, rows, sampled.reshape(b * count, m * c))
+    out = _sample_gathered(value, spatial_shapes, level_start_index, points.reshape(b, q * p, 2), sel, weights,
+                           (query + q * batch).flatten(), b * q)
     return out.view(b, q, m * c)
+
+
+def _sample_gathered(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start_index: torch.Tensor,
+                     points: torch.Tensor, sel: torch.Tensor, weights: torch.Tensor, owner: torch.Tensor,
+                     rows: int) -> torch.Tensor:
+    """The points `sel` [R, E] picks from points [R, N, 2], sampled as R x E queries of one point
+    with weights [R, E, M, L, 1], each added into its output row `owner` [R * E] of [rows, M * C]."""
+    r, count = sel.shape
+    pts = points.gather(1, sel[..., None].expand(r, count, 2))
+    sampled = ms_deform_attn_shared(value, spatial_shapes, level_start_index, pts[:, :, None], weights)
+    return sampled.new_zeros(rows, sampled.shape[-1]).index_add(0, owner, sampled.reshape(r * count, -1))
 
 
 # Largest sampled block [n, C, q, P] one grid_sample call produces on CPU, in elements (4 MiB in fp32).
@@ -360,10 +369,8 @@ class DeformableAggregation(nn.Module):
         e = (c - peak[owner][..., None]).exp() * keep.reshape(-1, 1, 1)  # 0 at the padding, never inf
         den = e.new_zeros(b * q, g).index_add(0, owner, e.sum(-1))  # >= 1 where its owner has a valid point
         w = e / torch.where(den > 0, den, 1.0)[owner][..., None]
-        pts = points.reshape(b * v, q * k, 2).gather(1, sel[..., None].expand(-1, -1, 2))
-        sampled = ms_deform_attn_shared(value, spatial_shapes, level_start_index, pts[:, :, None],
-                                        w.view(b * v, count, g, n_lvl, 1))  # [B * V, E, D]
-        out = sampled.new_zeros(b * q, sampled.shape[-1]).index_add(0, owner, sampled.reshape(b * v * count, -1))
+        out = _sample_gathered(value, spatial_shapes, level_start_index, points.reshape(b * v, q * k, 2), sel,
+                               w.view(b * v, count, g, n_lvl, 1), owner, b * q)
         return out.view(b, q, -1)
 
 
