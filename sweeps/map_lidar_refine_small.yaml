@@ -1,12 +1,12 @@
 # Does a wider LiDAR refinement lift the maps of flatten and gaussian to 1.5 x the prior?
 # (docs/design.md, "What issue 8's criteria still need", item 1: their weak classes are walkway,
 # static objects and vehicles, and static objects and vehicles come mostly from the LiDAR cells the
-# refinement reads.) The small base refines at width 32; learning_small's flatten / gaussian rows
+# refinement reads.) The small base refined at width 32 then (at 64, the cascade at tw 0.3, since); learning_small's flatten / gaussian rows
 # are its reference (seed 0, mIoU at 32: mlp 59.8 / 60.2 %, cascade 58.3 / 58.3 %).
 # One seed; CPU about 15 min per head (two runs at once). Seed 0 at 64, mIoU flatten / gaussian
 # (EPDMS in brackets):
 #   mlp                      62.1 / 63.6 %  (77.6 / 76.4)  walkway 84 / 88 %, static objects 35 / 39 %
-#   cascade, tw 0.6 (base)   60.6 / 59.3 %  (79.1 / 80.5)
+#   cascade, tw 0.6          60.6 / 59.3 %  (79.1 / 80.5)
 #   cascade, tw 0.3          60.9 / 61.5 %  (80.3 / 80.5)  top-1 agreement 40 % (gaussian)
 #   cascade, tw 0.15         60.3 / 61.7 %  (80.3 / 79.4)
 # So at 64 every row clears 1.5 x the prior (60.6 %) at seed 0, the cascade's only at tw 0.3 or
@@ -24,11 +24,12 @@ variants:
   gaussian: {}
 zip:
   head:
-    labels: [mlp, cascade, cascade_tw0.3, cascade_tw0.15]
+    labels: [mlp, cascade_tw0.6, cascade_tw0.3, cascade_tw0.15]
     model.head:
       - {name: mlp}
-      - {name: cascade}
-      # half the small scale's planning pull on the trunk (trajectory_weight 0.6 = DD's 12 / 20)
+      # the small scale's planning pull on the trunk when this ran (DD's 12 / 20), then half of it
+      # (the small scale's since) and a quarter
+      - {name: cascade, params: {trajectory_weight: 0.6}}
       - {name: cascade, params: {trajectory_weight: 0.3}}
       - {name: cascade, params: {trajectory_weight: 0.15}}
 grid:

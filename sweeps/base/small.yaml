@@ -16,12 +16,13 @@ model:
   fusion:
     name: gaussian
     params: {num_gaussians: 128, dim: 64, num_blocks: 4, num_heads: 4, image_levels: [1, 2, 3], point_levels: [1, 2, 3]}
-  # trajectory_weight: DD's 12 / 20, the softmax score loss being ~20-50 x DD's focal term (issue 8)
+  # trajectory_weight: DD's 12 / 40, the softmax score loss being ~20-50 x DD's focal term; at 12 / 20
+  # the cascade's maps stayed under 1.5 x the prior (issue 8, sweeps/map_lidar_refine_small.yaml)
   head: {name: cascade, params: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4,
-                                 trajectory_weight: 0.6}}
+                                 trajectory_weight: 0.3}}
   # a learned logit per class and map cell (issue 8): coarse grids cannot draw a 0.5 m centreline,
   # and without it every map scored below each cell's most common training class. And the map
   # refined on its own 0.5 m cells over the LiDAR histogram: a pedestrian or a cone is 1-2 of them,
   # the backends' BEV carries 3.2-4 m of detail (docs/design.md, "Making planners learn")
-  map_params: {cell_prior: true, lidar_refine: 32}
+  map_params: {cell_prior: true, lidar_refine: 64}
 train: {epochs: 6, batch_size: 16, warmup_epochs: 1, lr: 6.0e-4, weight_decay: 1.0e-4}

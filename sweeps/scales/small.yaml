@@ -19,8 +19,8 @@ component_params:
     # issue 8's opt-in fixes of the mlp head (docs/design.md): without them it drives every scene
     # at the training set's mean speed at this budget
     mlp: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256, status_to_trajectory: true, xy_scale_m: 10.0}
-    # the planning loss at DD's 12 / 20 so that the map still steers the trunk (learning_small.yaml)
-    cascade: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4, trajectory_weight: 0.6}
+    # the planning loss at DD's 12 / 40 so that the map still steers the trunk (learning_small.yaml)
+    cascade: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4, trajectory_weight: 0.3}
 seeds: [0, 1, 2]
 engine: {name: local, jobs: 2}  # one thread per run (the local engine shares the cores out)
 resources: {cpus: 1, gpus: null}

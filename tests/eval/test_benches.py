@@ -104,7 +104,7 @@ def test_bench_train_small_widths_are_the_small_sweeps_models():
     bev = planner_config("bev", "cascade", "small")
     assert bev.fusion.params["bev_size"] == 20 and bev.head.params["num_anchors"] == 20
     base = yaml.safe_load((sweeps / "base" / "small.yaml").read_text())
-    assert bev.map_params == base["model"]["map_params"] and bev.map_params["lidar_refine"] == 32
+    assert bev.map_params == base["model"]["map_params"] and bev.map_params["lidar_refine"] == 64
     assert bev.image_backbone.params["width"] == 16
 
 
