@@ -2,16 +2,18 @@
 
 One learned trajectory query cross-attends, through a transformer decoder, to the scene tokens plus
 an ego-status token; an MLP maps the decoded query (plus, with `status_to_trajectory`, an MLP of the
-status) to 8 poses (heading = tanh * pi). Loss: L1 on all 8 x 3 entries, weight 10.
+status) to 8 poses (heading = tanh * pi); with `status_rollout`, its x, y are offsets from the
+constant-velocity rollout of the ego's velocity. Loss: L1 on all 8 x 3 entries, weight 10.
 """
 
 from __future__ import annotations
 
 import torch
 from pydantic import Field
+from torch import nn
 
 from gfexp.configbase import Strict, cite
-from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM, STATUS_DIM, Targets
+from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM, POSE_INTERVAL_S, STATUS_DIM, Targets
 from gfexp.models.heads.base import Head, QueryDecoder, TokenMemory, mlp, poses_from_raw
 from gfexp.models.losses import l1_loss
 from gfexp.models.repr import PlannerOutput, ReprSpec, SceneRepr
@@ -49,7 +51,20 @@ class MLPHeadParams(Strict):
     # and trained planners at CPU budgets drove every scene at the training set's mean speed.
     xy_scale_m: float = Field(1.0, gt=0, json_schema_extra=cite(
         "TransFuser: raw metres (1); 10 is gfexp's issue-8 choice for CPU budgets"))
+    # Plan as offsets from where the ego's current velocity would take it (v * t, ego frame). A plan
+    # whose first 0.5 s breaks with the ego's motion fails history comfort (EPDMS's HC, weight 2 of
+    # 16), and which seeds of the mlp rows did decided their spread (HC 28-62 %, issue 8). With the
+    # rollout an untrained head already continues the motion, and the offsets it learns are the
+    # expert's departures from constant velocity, small at the first poses.
+    status_rollout: bool = Field(False, json_schema_extra=cite(
+        "TransFuser: off, the MLP regresses the poses; on is gfexp's issue-8 choice"))
     trajectory_weight: float = Field(10.0, json_schema_extra=cite(f"TransFuser: trajectory_weight ({TF})"))
+
+
+def constant_velocity_rollout(status: torch.Tensor) -> torch.Tensor:
+    """[B, T, 2]: the ego-frame positions v * t at the future poses' times, v = status[:, 4:6]."""
+    t = torch.arange(1, NUM_FUTURE_POSES + 1, device=status.device, dtype=status.dtype) * POSE_INTERVAL_S
+    return status[:, None, 4:6] * t[None, :, None]
 
 
 @HEAD.register("mlp")
@@ -62,21 +77,26 @@ class MLPHead(Head):
                  num_layers: int = 3, dropout: float = 0.0, mlp_hidden: int = 1024,
                  status_token: bool = True, token_pos_embed: bool = True,
                  status_to_trajectory: bool = False, xy_scale_m: float = 1.0,
-                 trajectory_weight: float = 10.0):
+                 status_rollout: bool = False, trajectory_weight: float = 10.0):
         super().__init__(spec)
+        self.status_rollout = status_rollout
         self.trajectory_weight = trajectory_weight
         self.xy_scale_m = xy_scale_m
         self.memory = TokenMemory(spec.dim, dim, pos_embed=token_pos_embed)
         self.ego = QueryDecoder(dim, num_heads, ffn_dim, num_layers, dropout, status_token=status_token)
         self.status = mlp(STATUS_DIM, dim, dim) if status_to_trajectory else None
         self.traj = mlp(dim, mlp_hidden, NUM_FUTURE_POSES * POSE_DIM)
+        if status_rollout:  # the untrained plan is the rollout itself, heading 0
+            nn.init.zeros_(self.traj[-1].weight)
+            nn.init.zeros_(self.traj[-1].bias)
 
     def forward(self, repr: SceneRepr) -> PlannerOutput:
         q = self.ego(self.memory(repr), repr.status)[:, 0]  # [B, dim]
         if self.status is not None:
             q = q + self.status(repr.status.to(q.dtype))
         raw = self.traj(q).view(-1, NUM_FUTURE_POSES, POSE_DIM)
-        return PlannerOutput(trajectory=poses_from_raw(raw, xy_scale=self.xy_scale_m))
+        rollout = constant_velocity_rollout(repr.status.to(raw.dtype)) if self.status_rollout else None
+        return PlannerOutput(trajectory=poses_from_raw(raw, rollout, xy_scale=self.xy_scale_m))
 
     def loss(self, output: PlannerOutput, targets: Targets) -> dict[str, torch.Tensor]:
         return {"trajectory": self.trajectory_weight * l1_loss(output.trajectory.float(), targets.trajectory)}
