@@ -148,10 +148,10 @@ def test_inference_path_equals_the_autograd_path(monkeypatch):
     torch.testing.assert_close(plain, per_level_slicing(value, shapes, starts, loc, weights), rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("fraction", [0.0, 0.1, 0.45, 0.9])  # 0.9: above COMPACT_BELOW, the dense path
+@pytest.mark.parametrize("fraction", [0.0, 0.45])
 @pytest.mark.parametrize("case", list(CASES))
-def test_sampling_only_the_valid_points_matches(case, fraction):
-    """With `valid` (weights 0 elsewhere), gathering the valid points changes no value or gradient."""
+def test_masked_sampling_matches_per_level_slicing(case, fraction):
+    """With `valid` (weights 0 elsewhere): the values and gradients of the expanded op's per-level slicing."""
     value, shapes, starts, loc, weights = inputs(7, CASES[case])
     b, q, m, n_lvl, p, _ = loc.shape
     points = loc[:, :, 0, 0]
@@ -215,14 +215,13 @@ def test_inference_gathering_valid_points_matches_dense():
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("fraction", [0.1, 0.9])  # the valid-point path, the dense path
 @pytest.mark.parametrize("grad", [False, True])
-def test_weights_of_masked_points_are_ignored(fraction, grad):
+def test_weights_of_masked_points_are_ignored(grad):
     """`valid` masks the weights: whatever the masked points hold, the result is that of zeros."""
     value, shapes, starts, loc, weights = inputs(9, CASES["four_levels"])
     b, q, m, n_lvl, p, _ = loc.shape
     points = loc[:, :, 0, 0]
-    valid = torch.rand(b, q, p, generator=torch.Generator().manual_seed(10)) < fraction
+    valid = torch.rand(b, q, p, generator=torch.Generator().manual_seed(10)) < 0.3
     valid[0, 0] = False  # a query with no valid point
     with torch.set_grad_enabled(grad):
         got = ms_deform_attn_shared(value, shapes, starts, points, weights, valid=valid)

@@ -62,15 +62,10 @@ def ms_deform_attn_shared(value: torch.Tensor, spatial_shapes: torch.Tensor, lev
     but the locations and their gradient are never materialised per head and level.
 
     valid: optional [B, Q, P] bool, False at masked points, whose weights (every head's and level's)
-    are then taken as 0 whatever they hold. On CPU, where few points are valid, only the valid ones
-    are sampled (`_sample_valid`, except under `dense_sampling`); the result is the same. (Masking
-    here rather than in the caller spares the sparse path a pass over all the weights.)
+    are then taken as 0 whatever they hold. (Sampling only the valid points is the caller's:
+    `DeformableAggregation` gathers them before its softmax.)
     """
     if valid is not None:
-        if not value.is_cuda and not _DENSE.get():
-            out = _sample_valid(value, spatial_shapes, level_start_index, points, valid, attention_weights)
-            if out is not None:
-                return out
         attention_weights = attention_weights * valid[:, :, None, None, :]
     b, _, m, _ = value.shape
     q, p = points.shape[1], points.shape[2]
@@ -84,7 +79,7 @@ _DENSE = contextvars.ContextVar("gfexp_dense_sampling", default=False)
 
 @contextlib.contextmanager
 def dense_sampling():
-    """Within it, `ms_deform_attn_shared` samples every point, masked or not.
+    """Within it, `DeformableAggregation` samples every point, masked or not.
 
     The FLOP counter (`gfexp.eval.flops.count_flops`) runs under it: it counts the grid_sample calls
     made, and the model's cost is that of the dense op (the paper's MACs), not of how many points
@@ -97,11 +92,12 @@ def dense_sampling():
         _DENSE.reset(token)
 
 
-# `_sample_valid` gathers the valid points when at most this fraction of them (the most of any batch
-# row) is valid. Multi-view aggregations mask most points: a BEV cell or a Gaussian projects into one
-# or two of the three cameras, and the half of the scene behind the ego into none; 5-13 % of the
-# image points were valid in the bev and gaussian backends at the tiny and small presets, and 6-13 %
-# at inference at the paper preset (the LiDAR BEV aggregations, ~98 % valid, stay dense).
+# `DeformableAggregation` gathers the valid points when at most this fraction of them (the most of
+# any (batch, view) row) is valid. Multi-view aggregations mask most points: a BEV cell or a
+# Gaussian projects into one or two of the three cameras, and the half of the scene behind the ego
+# into none; 5-13 % of the image points were valid in the bev and gaussian backends at the tiny and
+# small presets, and 6-13 % at inference at the paper preset (the LiDAR BEV aggregations, ~98 %
+# valid, stay dense).
 COMPACT_BELOW = 0.5
 
 
@@ -118,34 +114,6 @@ def valid_first(valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None
     # valid points first, each row in its own order (a stable sort of the 0/1 "invalid" flags)
     sel = (~valid).to(torch.uint8).argsort(dim=1, stable=True)[:, :count]
     return sel, valid.gather(1, sel)
-
-
-def _sample_valid(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start_index: torch.Tensor,
-                  points: torch.Tensor, valid: torch.Tensor, attention_weights: torch.Tensor) -> torch.Tensor | None:
-    """`ms_deform_attn_shared` over the valid points only (their weights [B, Q, M, L, P] are ignored elsewhere).
-
-    Each batch row's valid points, in order, are gathered to the front (`valid_first`), sampled as
-    E queries of one point each, and each query's sum is added back (index_add) over its points.
-    Masked points contribute exactly 0 to the output and get exactly 0 gradient in the dense op
-    too, so only the order of the sums changes. None (sample densely) where more than
-    COMPACT_BELOW of some row's points are valid.
-    """
-    b, _, m, c = value.shape
-    q, p = points.shape[1], points.shape[2]
-    n_lvl = attention_weights.shape[3]
-    compact = valid_first(valid.reshape(b, q * p))
-    if compact is None:
-        return None
-    sel, keep = compact
-    count = sel.shape[1]
-    query, point = torch.div(sel, p, rounding_mode="floor"), sel % p
-    batch = torch.arange(b, device=sel.device)[:, None]
-    # indexed in place ([B, E, M, L]): permuting all the weights to gather them read and wrote ~8x more
-    weights = attention_weights[batch, query, :, :, point].view(b, count, m, n_lvl, 1)
-    weights = weights * keep.view(b, count, 1, 1, 1)  # the padding
-    out = _sample_gathered(value, spatial_shapes, level_start_index, points.reshape(b, q * p, 2), sel, weights,
-                           (query + q * batch).flatten(), b * q)
-    return out.view(b, q, m * c)
 
 
 def _sample_gathered(value: torch.Tensor, spatial_shapes: torch.Tensor, level_start_index: torch.Tensor,
