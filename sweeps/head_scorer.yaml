@@ -12,7 +12,7 @@ zip:
     labels: [mlp, cascade, scorer, scorer_refined]
     model.head:
       - {name: mlp, params: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256,
-                             status_to_trajectory: true, xy_scale_m: 10.0}}
+                             status_to_trajectory: true, xy_scale_m: 10.0, status_rollout: true}}
       - {name: cascade, params: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4,
                                  trajectory_weight: 0.3}}
       - {name: scorer, params: {proposals: vocabulary, num_proposals: 64, dim: 64, ffn_dim: 256, num_heads: 4}}

@@ -2,11 +2,12 @@
 # Each fusion backend x {mlp, cascade} at the `small` scale, 3 seeds, beside the baseline planners
 # on the same filtered test split. results/learning.md is rendered from this sweep's store.
 # The opt-in fixes of issue 8 are on (docs/design.md, "Making planners learn at CPU budgets"):
-# here the mlp head's direct status path and 10 m output units and the cascade's planning loss at
-# DD's 12 / 40; in the small base every map head's learned per-cell prior and LiDAR refinement, and
-# cones and barriers on every shoulder. Without
-# the first three (this file at commit 35097c4) the mlp rows drove every scene at the training
-# set's mean speed and every map scored below the no-input prior.
+# here the mlp head's direct status path, 10 m output units and plan as offsets from the
+# constant-velocity rollout, and the cascade's planning loss at DD's 12 / 40; in the small base
+# every map head's learned per-cell prior and LiDAR refinement, and cones and barriers on every
+# shoulder. Without the first two and the map's (this file at commit 35097c4) the mlp rows drove
+# every scene at the training set's mean speed and every map scored below the no-input prior;
+# without the rollout (at 5cf18b2) their seeds' history comfort decided their spread.
 #
 #   gfexp run sweeps/learning_small.yaml            # resumable: finished runs are skipped
 #   gfexp table sweeps/learning_small.yaml
@@ -35,7 +36,7 @@ zip:
     labels: [mlp, cascade]
     model.head:
       - {name: mlp, params: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256,
-                             status_to_trajectory: true, xy_scale_m: 10.0}}
+                             status_to_trajectory: true, xy_scale_m: 10.0, status_rollout: true}}
       # trajectory_weight 0.3 = DD's 12 / 40: the softmax score loss is ~20-50 x DD's focal term, so at
       # DD's 12 the planning loss drowned the map's pull on the shared trunk, and at 12 / 20 the maps
       # stayed under 1.5 x the prior (docs/design.md; sweeps/map_lidar_refine_small.yaml)

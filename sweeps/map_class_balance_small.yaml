@@ -18,7 +18,7 @@ zip:
   head:
     labels: [mlp]
     model.head:
-      - {name: mlp}
+      - {name: mlp, params: {status_rollout: false}}  # as it ran, before the small scale's rollout
 grid:
   model.map_params.class_balance: [0.25, 0.75]
 seeds: [0]

@@ -26,7 +26,7 @@ zip:
   head:
     labels: [mlp, cascade_tw0.6, cascade_tw0.3, cascade_tw0.15]
     model.head:
-      - {name: mlp}
+      - {name: mlp, params: {status_rollout: false}}  # as it ran, before the small scale's rollout
       # the small scale's planning pull on the trunk when this ran (DD's 12 / 20), then half of it
       # (the small scale's since) and a quarter
       - {name: cascade, params: {trajectory_weight: 0.6}}

@@ -18,7 +18,7 @@ zip:
     labels: [cascade_tw0.3, mlp]
     model.head:
       - {name: cascade, params: {trajectory_weight: 0.3}}
-      - {name: mlp}
+      - {name: mlp, params: {status_rollout: false}}  # as it ran, before the small scale's rollout
 grid:
   model.map_params.lidar_refine: [64]
 seeds: [1, 2]

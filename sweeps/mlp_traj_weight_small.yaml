@@ -15,7 +15,7 @@ zip:
   trajectory_weight:
     labels: ["5"]
     model.head:
-      - {name: mlp, params: {trajectory_weight: 5.0}}
+      - {name: mlp, params: {trajectory_weight: 5.0, status_rollout: false}}  # as it ran, before the rollout
 seeds: [0]
 metrics:
   - {name: epdms, goal: max}

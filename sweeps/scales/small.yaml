@@ -18,7 +18,9 @@ component_params:
   model.head:
     # issue 8's opt-in fixes of the mlp head (docs/design.md): without them it drives every scene
     # at the training set's mean speed at this budget
-    mlp: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256, status_to_trajectory: true, xy_scale_m: 10.0}
+    # and its plan as offsets from the constant-velocity rollout (mlp_status_rollout_small.yaml)
+    mlp: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256, status_to_trajectory: true, xy_scale_m: 10.0,
+          status_rollout: true}
     # the planning loss at DD's 12 / 40 so that the map still steers the trunk (learning_small.yaml)
     cascade: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4, trajectory_weight: 0.3}
 seeds: [0, 1, 2]
