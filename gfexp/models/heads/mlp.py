@@ -53,7 +53,7 @@ class MLPHeadParams(Strict):
         "TransFuser: raw metres (1); 10 is gfexp's issue-8 choice for CPU budgets"))
     # Plan as offsets from where the ego's current velocity would take it (v * t, ego frame). A plan
     # whose first 0.5 s breaks with the ego's motion fails history comfort (EPDMS's HC, weight 2 of
-    # 16), and which seeds of the mlp rows did decided their spread (HC 28-62 %, issue 8). With the
+    # 16), and which seeds of the mlp rows did decided their spread (HC 19-62 %, issue 8). With the
     # rollout an untrained head already continues the motion, and the offsets it learns are the
     # expert's departures from constant velocity, small at the first poses.
     status_rollout: bool = Field(False, json_schema_extra=cite(
@@ -95,7 +95,8 @@ class MLPHead(Head):
         if self.status is not None:
             q = q + self.status(repr.status.to(q.dtype))
         raw = self.traj(q).view(-1, NUM_FUTURE_POSES, POSE_DIM)
-        rollout = constant_velocity_rollout(repr.status.to(raw.dtype)) if self.status_rollout else None
+        # in fp32 under autocast too: bf16 keeps 3 digits, 0.1-0.2 m at 20-40 m
+        rollout = constant_velocity_rollout(repr.status.float()) if self.status_rollout else None
         return PlannerOutput(trajectory=poses_from_raw(raw, rollout, xy_scale=self.xy_scale_m))
 
     def loss(self, output: PlannerOutput, targets: Targets) -> dict[str, torch.Tensor]:
