@@ -3,18 +3,16 @@
 # offline (Hydra-MDP; cached once under the train split's scores/) and over 64 refined proposals
 # scored online in every training step (the released code; its seconds per step are the curve
 # train/score_targets_s). The mlp and cascade rows are learning_small's gaussian rows, run for
-# run (same params, same base), so they train once between the two sweeps.
+# run (same params from scales/small.yaml, same base), so they train once between the two sweeps.
 #   gfexp run sweeps/head_scorer.yaml && gfexp table sweeps/head_scorer.yaml
 name: head_scorer
-base: base/small.yaml
+extends: [scales/small.yaml]
 zip:
   head:
     labels: [mlp, cascade, scorer, scorer_refined]
     model.head:
-      - {name: mlp, params: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256,
-                             status_to_trajectory: true, xy_scale_m: 10.0, status_rollout: true}}
-      - {name: cascade, params: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4,
-                                 trajectory_weight: 0.3}}
+      - {name: mlp}
+      - {name: cascade}
       - {name: scorer, params: {proposals: vocabulary, num_proposals: 64, dim: 64, ffn_dim: 256, num_heads: 4}}
       - {name: scorer, params: {proposals: refined, num_proposals: 64, dim: 64, ffn_dim: 256, num_heads: 4}}
 seeds: [0, 1, 2]

@@ -13,18 +13,12 @@
 #   gfexp table sweeps/learning_small.yaml
 #   gfexp diagnose results/runs/<id>                # anchor choice, map vs prior, per-kind baselines
 name: learning_small
-base: base/small.yaml
+# the small base and every component's small params (scales/small.yaml, where the mlp's and the
+# cascade's issue-8 settings are written once)
+extends: [scales/small.yaml]
 variants:
-  flatten:
-    model.fusion:
-      name: flatten
-      # dropout off: at a few hundred steps it only slows learning (and is 24 % of a CPU step)
-      params: {dim: 64, n_layer: 2, bev_downsample: 2, embd_pdrop: 0.0, attn_pdrop: 0.0, resid_pdrop: 0.0}
-  bev:
-    model.fusion:
-      name: bev
-      params: {dim: 64, bev_size: 20, num_layers: 4, num_heads: 4, num_convs: 2, token_stride: 2,
-               image_levels: [1, 2, 3], point_levels: [1, 2, 3]}
+  flatten: {model.fusion: {name: flatten}}
+  bev: {model.fusion: {name: bev}}
   gaussian: {}
   standstill: {job: baseline_eval, planner: {name: standstill}}
   constant_velocity: {job: baseline_eval, planner: {name: constant_velocity}}
@@ -34,19 +28,12 @@ variants:
 zip:
   head:
     labels: [mlp, cascade]
-    model.head:
-      - {name: mlp, params: {dim: 64, num_heads: 4, ffn_dim: 256, mlp_hidden: 256,
-                             status_to_trajectory: true, xy_scale_m: 10.0, status_rollout: true}}
-      # trajectory_weight 0.3 = DD's 12 / 40: the softmax score loss is ~20-50 x DD's focal term, so at
-      # DD's 12 the planning loss drowned the map's pull on the shared trunk, and at 12 / 20 the maps
-      # stayed under 1.5 x the prior (docs/design.md; sweeps/map_lidar_refine_small.yaml)
-      - {name: cascade, params: {stages: 2, num_anchors: 20, dim: 64, ffn_dim: 256, num_heads: 4,
-                                 trajectory_weight: 0.3}}
+    model.head: [{name: mlp}, {name: cascade}]
 exclude:
   - {variant: [standstill, constant_velocity, ego_mlp, pdm_closed, expert], head: cascade}
 # Every run evaluated twice: as planned, and through the cvxpy smoother (eval.postproc: smooth),
-# which trains nothing. The mlp rows' seed spread is their history comfort (HC 18-62 % over seeds:
-# whether the first 0.5 s continues the ego's motion), which the smoother mostly takes out.
+# which trains nothing. It joins each plan to the ego's state, what the mlp rows lacked before
+# their rollout (HC 19-62 % over seeds: whether the first 0.5 s continues the ego's motion).
 evals:
   postproc: {labels: [none, smooth], eval.postproc: [null, smooth]}
 seeds: [0, 1, 2]

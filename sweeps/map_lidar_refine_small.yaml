@@ -1,8 +1,9 @@
 # Does a wider LiDAR refinement lift the maps of flatten and gaussian to 1.5 x the prior?
 # (docs/design.md, "What issue 8's criteria still need", item 1: their weak classes are walkway,
 # static objects and vehicles, and static objects and vehicles come mostly from the LiDAR cells the
-# refinement reads.) The small base refined at width 32 then (at 64, the cascade at tw 0.3, since); learning_small's flatten / gaussian rows
-# are its reference (seed 0, mIoU at 32: mlp 59.8 / 60.2 %, cascade 58.3 / 58.3 %).
+# refinement reads.) The small base refined at width 32 then (64 since ad64eec, the cascade at tw
+# 0.3); learning_small's flatten / gaussian rows at 32 were its reference (seed 0, mIoU: mlp 59.8 /
+# 60.2 %, cascade 58.3 / 58.3 %).
 # One seed; CPU about 15 min per head (two runs at once). Seed 0 at 64, mIoU flatten / gaussian
 # (EPDMS in brackets):
 #   mlp                      62.1 / 63.6 %  (77.6 / 76.4)  walkway 84 / 88 %, static objects 35 / 39 %
