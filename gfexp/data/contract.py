@@ -46,6 +46,11 @@ POSE_INTERVAL_S = 0.5
 SIM_DT_S = 0.1  # the world is simulated at 10 Hz
 
 
+def future_pose_times(device=None, dtype=torch.float32) -> torch.Tensor:
+    """[NUM_FUTURE_POSES] seconds from now of the future poses: 0.5, 1.0, ..., 4.0."""
+    return torch.arange(1, NUM_FUTURE_POSES + 1, device=device, dtype=dtype) * POSE_INTERVAL_S
+
+
 @dataclass(frozen=True)
 class Preset:
     """Sizes of one dataset preset. Metric ranges are shared by all presets; only cells change."""
@@ -184,7 +189,7 @@ def random_sample(preset: Preset, *, seed: int = 0, token: str = "random") -> tu
     n = preset.num_agents
     mask = torch.zeros(n, dtype=torch.bool)
     mask[: n // 3] = True
-    t = torch.arange(1, NUM_FUTURE_POSES + 1, dtype=torch.float32) * POSE_INTERVAL_S
+    t = future_pose_times()
     traj = torch.stack([5.0 * t, 0.1 * torch.randn(len(t), generator=g), torch.zeros_like(t)], -1)
     feats = Features(
         camera=torch.rand(len(VIEWS), 3, h, w, generator=g),

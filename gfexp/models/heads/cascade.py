@@ -27,7 +27,7 @@ from pydantic import Field
 from torch import nn
 
 from gfexp.configbase import Strict, cite
-from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM, POSE_INTERVAL_S, STATUS_DIM, Targets
+from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM, STATUS_DIM, Targets, future_pose_times
 from gfexp.errors import UserError
 from gfexp.models.heads.base import (Head, QueryDecoder, TokenMemory, mlp, poses_from_raw, sine_embed,
                                     status_encoder)
@@ -107,7 +107,7 @@ def default_anchors(k: int = 20) -> torch.Tensor:
     """
     yaw_rates = torch.tensor([0.0, -0.15, 0.15, -0.3, 0.3])
     speeds = torch.linspace(1.0, 12.0, math.ceil(k / len(yaw_rates)))
-    t = torch.arange(1, NUM_FUTURE_POSES + 1, dtype=torch.float32) * POSE_INTERVAL_S
+    t = future_pose_times()
     out = []
     for v in speeds:
         for w in yaw_rates:

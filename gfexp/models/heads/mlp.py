@@ -13,7 +13,7 @@ from pydantic import Field
 from torch import nn
 
 from gfexp.configbase import Strict, cite
-from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM, POSE_INTERVAL_S, STATUS_DIM, Targets
+from gfexp.data.contract import NUM_FUTURE_POSES, POSE_DIM, STATUS_DIM, Targets, future_pose_times
 from gfexp.models.heads.base import Head, QueryDecoder, TokenMemory, mlp, poses_from_raw
 from gfexp.models.losses import l1_loss
 from gfexp.models.repr import PlannerOutput, ReprSpec, SceneRepr
@@ -62,8 +62,11 @@ class MLPHeadParams(Strict):
 
 
 def constant_velocity_rollout(status: torch.Tensor) -> torch.Tensor:
-    """[B, T, 2]: the ego-frame positions v * t at the future poses' times, v = status[:, 4:6]."""
-    t = torch.arange(1, NUM_FUTURE_POSES + 1, device=status.device, dtype=status.dtype) * POSE_INTERVAL_S
+    """[B, T, 2]: the ego-frame positions v * t at the future poses' times, v = status[:, 4:6].
+
+    The velocity vector held, batched in torch; `gfexp.data.filter.constant_velocity_plan` is
+    NAVSIM's constant-velocity agent instead (the speed |v| held along the ego's heading)."""
+    t = future_pose_times(status.device, status.dtype)
     return status[:, None, 4:6] * t[None, :, None]
 
 
