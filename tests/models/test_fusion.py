@@ -197,6 +197,25 @@ def test_branch_switches():
     torch.testing.assert_close(means[:, 0], means[:, -1])
 
 
+def test_implicit_status_conditions_only_the_implicit_features_on_the_ego_state():
+    feats = batch(1)
+    faster = batch(1)
+    faster.status = feats.status.clone()
+    faster.status[:, 4] += 5.0  # 5 m/s more forward speed, same sensors
+    dim = TINY_PARAMS["gaussian"]["dim"]
+    for knobs, moves in (({}, False), ({"implicit_status": True}, True)):
+        fusion, ib, lb = build("gaussian", {**TINY_PARAMS["gaussian"], **knobs})
+        fusion.eval()
+        with torch.no_grad():
+            a, b = fusion(feats, ib, lb).tokens, fusion(faster, ib, lb).tokens
+        torch.testing.assert_close(a[..., :dim], b[..., :dim])  # f_exp never reads the status
+        assert bool((a[..., dim:] - b[..., dim:]).abs().max() > 1e-3) is moves
+    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    plain, with_status = (build("gaussian", {**TINY_PARAMS["gaussian"], **knobs})[0]
+                          for knobs in ({}, {"implicit_status": True}))
+    assert count(with_status) - count(plain) == 8 * dim + dim  # Linear(status 8 -> D)
+
+
 def _behind_every_camera(feats: Features) -> Features:
     """lidar2img with depth = -z - 100: every pillar point is behind every camera."""
     m = torch.zeros(4, 4)

@@ -83,6 +83,12 @@ def test_released_options_that_cannot_work_name_their_key(knobs, key):
     assert err.value.key == f"model.fusion.params.{key}"
 
 
+def test_implicit_keys_is_moot_without_the_implicit_branch():
+    """A base that sets it still serves Table 4's rows that switch the implicit branch off."""
+    fusion, ib, lb = gaussian(implicit_keys="explicit", implicit=False)
+    assert fusion(batch(1), ib, lb).tokens.shape[-1] == SMALL["dim"]  # f_exp only
+
+
 def test_lovasz_ignore_leaves_the_ignored_pixels_out():
     torch.manual_seed(0)
     probs = torch.rand(2, 7, 4, 5).softmax(1)

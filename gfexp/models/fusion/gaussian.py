@@ -25,7 +25,7 @@ from pydantic import Field
 from torch import nn
 
 from gfexp.configbase import Strict, cite
-from gfexp.data.contract import LIDAR_RANGE_M, NUM_BEV_CLASSES, VIEWS, Preset
+from gfexp.data.contract import LIDAR_RANGE_M, NUM_BEV_CLASSES, STATUS_DIM, VIEWS, Preset
 from gfexp.models.backbones import Backbone, BackboneSpec
 from gfexp.models.fusion.base import FusionBackend, check_levels, Neck, PosEmbed, bev_cell_centres, image_pos_embed, per_sample, \
     require, sine_embed
@@ -124,6 +124,17 @@ class GaussianParams(Strict):
         "paper: Eq. 2, the implicit branch cross-attends to the last LiDAR scale; released code: to the explicit "
         "Gaussians' features instead, no LiDAR (encoder/gs_imp_refiner.py@1bdbbda cross_attn_gs)",
         released="explicit"))
+    # The implicit branch's attention is global (Eq. 2): tokens that start near 0 all take the same
+    # first attention output through the residual and norm, and stay one copy of a single query.
+    implicit_init_std: float = Field(0.02, gt=0.0, json_schema_extra=cite(
+        "gfexp: 0.02, as every learned embedding here (GPT-2's init); released code: nn.Embedding's N(0, 1) "
+        "(encoder/gaussian_init.py@a6a3c89)"))
+    # The implicit features start as f_imp + Linear(status): without the ego's state their queries are
+    # the same for every scene, and what they gather carries the planning cue the mlp head reads
+    # (f_imp alone plans as well as [f_exp; f_imp], f_exp alone does not; issue 8).
+    implicit_status: bool = Field(False, json_schema_extra=cite(
+        "gfexp: off, the paper's f_imp is learned (§3.1); on is gfexp's issue-8 choice, after the released code's "
+        "implicit Gaussians, whose features are Linear(ego status) + an embedding (docs/official.md)"))
 
 
 @FUSION.register("gaussian")
@@ -172,7 +183,7 @@ class GaussianFusion(FusionBackend):
             else:  # a_i = 1 (released code): an unused parameter would break DDP
                 self.register_buffer("anchor_opacity", opacity)
         self.f_exp = nn.Parameter(torch.randn(n, self.dim) * 0.02) if p.explicit else None
-        self.f_imp = nn.Parameter(torch.randn(n, self.idim) * 0.02) if p.implicit else None
+        self.f_imp = nn.Parameter(torch.randn(n, self.idim) * p.implicit_init_std) if p.implicit else None
 
     def _build_explicit(self) -> None:
         p = self.p
@@ -201,6 +212,7 @@ class GaussianFusion(FusionBackend):
             self.explicit_memory = nn.Linear(p.dim, self.idim)
         self.image_memory = nn.Linear(self.image_spec.out_channels[-1], self.idim)
         self.pos_imp = PosEmbed(self.idim)
+        self.imp_status = nn.Linear(STATUS_DIM, self.idim) if p.implicit_status else None
         self.implicit = nn.ModuleList([ImplicitBranch(self.idim, num_heads=p.num_heads, ffn_ratio=p.ffn_ratio,
                                                       dropout=p.dropout) for _ in range(p.num_blocks)])
 
@@ -231,8 +243,10 @@ class GaussianFusion(FusionBackend):
                 key=f"{key}.back_gaussians", value=back)
         require(not back or x0 < 0 < x1, "back_gaussians needs init_x_range to span x = 0 (behind and in front)",
                 key=f"{key}.init_x_range", value=[x0, x1])
-        require(params.implicit_keys == "lidar" or (params.explicit and params.implicit),
-                "implicit_keys 'explicit' needs both branches on", key=f"{key}.implicit_keys",
+        # Without the implicit branch nothing reads implicit_keys: a base that sets it still serves
+        # the ablation rows that switch the branch off (Table 4).
+        require(params.implicit_keys == "lidar" or params.explicit or not params.implicit,
+                "implicit_keys 'explicit' needs the explicit branch on", key=f"{key}.implicit_keys",
                 value=params.implicit_keys, allowed=["lidar"])
 
     def spec(self) -> ReprSpec:
@@ -248,7 +262,7 @@ class GaussianFusion(FusionBackend):
         ctx = self._context(feats, img, lidar)
         g = self._initial(b)
         f_exp = per_sample(self.f_exp, b) if self.p.explicit else None
-        f_imp = per_sample(self.f_imp, b) if self.p.implicit else None
+        f_imp = self._initial_implicit(feats.status, b) if self.p.implicit else None
         history = [g]
         for i in range(self.p.num_blocks):
             if self.p.explicit:
@@ -261,6 +275,11 @@ class GaussianFusion(FusionBackend):
         tokens = torch.cat([f for f in (f_exp, f_imp) if f is not None], -1)
         return SceneRepr(tokens=tokens, positions=g.means, status=feats.status, gaussians=g,
                          extras=_stack_history(history), block_gaussians=history[1:])
+
+    def _initial_implicit(self, status: torch.Tensor, b: int) -> torch.Tensor:
+        """[B, P, Di]: the learned f_imp, plus the projected ego status with implicit_status."""
+        f_imp = per_sample(self.f_imp, b)
+        return f_imp if self.imp_status is None else f_imp + self.imp_status(status.to(f_imp.dtype))[:, None]
 
     def _explicit_keys(self, f_exp: torch.Tensor | None) -> torch.Tensor | None:
         """What the implicit branch attends to instead of the LiDAR (implicit_keys "explicit"), else None."""
