@@ -71,18 +71,22 @@ class WarmupCosine:
     """
 
     def __init__(self, optimizer: torch.optim.Optimizer, *, lr: float, min_lr: float, warmup_steps: int,
-                 total_steps: int):
+                 total_steps: int, restart_steps: int = 0):
         self.optimizer, self.lr, self.min_lr = optimizer, lr, min_lr
         self.warmup_steps, self.total_steps = warmup_steps, max(total_steps, 1)
+        self.restart_steps = restart_steps  # then a second cosine from lr (train.head_epochs)
         self.step_count = 0
         self._apply()
 
     def lr_at(self, step: int) -> float:
         if step < self.warmup_steps:
             return self.lr * (step + 1) / self.warmup_steps
-        span = max(self.total_steps - self.warmup_steps, 1)
-        progress_ = min((step - self.warmup_steps) / span, 1.0)
-        return self.min_lr + (self.lr - self.min_lr) * 0.5 * (1 + math.cos(math.pi * progress_))
+        if self.restart_steps and step >= self.total_steps:
+            return self._cosine((step - self.total_steps) / self.restart_steps)
+        return self._cosine((step - self.warmup_steps) / max(self.total_steps - self.warmup_steps, 1))
+
+    def _cosine(self, progress_: float) -> float:
+        return self.min_lr + (self.lr - self.min_lr) * 0.5 * (1 + math.cos(math.pi * min(progress_, 1.0)))
 
     def _apply(self) -> None:
         lr = self.lr_at(self.step_count)
@@ -314,13 +318,30 @@ class _Loop:
         self.epoch, self.step, self.history = int(ckpt["epoch"]), int(ckpt["step"]), list(ckpt["history"])
 
 
+def head_only(loop: _Loop, cfg: TrainConfig) -> bool:
+    """Whether this epoch trains the planning head alone (the `train.head_epochs` after the joint ones)."""
+    return loop.epoch >= cfg.epochs
+
+
+def _head_step_losses(model: Planner, feats, targs) -> dict[str, torch.Tensor]:
+    """The planning head's loss on the frozen rest's scene representation (no map, no agents)."""
+    with torch.no_grad():
+        scene = model.fusion(feats, model.image_backbone, model.lidar_backbone)
+    terms = dict(model.head.loss(model.head(scene), targs))
+    terms["total"] = torch.stack([t.float() for t in terms.values()]).sum()
+    return terms
+
+
 def _train_step(loop: _Loop, feats, targs, cfg: TrainConfig, device: torch.device) -> dict[str, float]:
     feats, targs = feats.to(device), targs.to(device)
     amp = cfg.amp and device.type == "cuda"
     dtype = torch.bfloat16 if cfg.amp_dtype == "bfloat16" else torch.float16
     with torch.autocast(device_type=device.type, dtype=dtype, enabled=amp):
-        out = loop.model(feats, build_map=True)
-        losses = loop.model.loss(out, targs)
+        if head_only(loop, cfg):
+            losses = _head_step_losses(loop.model, feats, targs)
+        else:
+            out = loop.model(feats, build_map=True)
+            losses = loop.model.loss(out, targs)
     total = losses["total"]
     if not torch.isfinite(total):
         bad = {k: float(v.detach()) for k, v in losses.items()}
@@ -362,9 +383,13 @@ def _run_epoch(loop: _Loop, dataset: Dataset, cfg: TrainConfig, device: torch.de
                         num_workers=cfg.num_workers,
                         generator=torch.Generator().manual_seed(cfg.seed * 100_003 + loop.epoch))
     loop.model.train()
+    if head_only(loop, cfg):  # the rest frozen as it will plan: batch-norm statistics stay put
+        for part in (loop.model.image_backbone, loop.model.lidar_backbone, loop.model.fusion):
+            part.eval()
     sums: dict[str, float] = {}
     n = samples = 0
-    bar = progress(total=steps_per_epoch, desc=f"epoch {loop.epoch + 1}/{cfg.epochs}")
+    phase = " (head only)" if head_only(loop, cfg) else ""
+    bar = progress(total=steps_per_epoch, desc=f"epoch {loop.epoch + 1}/{cfg.epochs + cfg.head_epochs}{phase}")
     start = tick = time.perf_counter()
     with bar:
         for feats, targs in loader:
@@ -437,7 +462,8 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
                                   lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
     schedule = WarmupCosine(optimizer, lr=train_cfg.lr, min_lr=train_cfg.min_lr,
                             warmup_steps=train_cfg.warmup_epochs * steps_per_epoch,
-                            total_steps=train_cfg.epochs * steps_per_epoch)
+                            total_steps=train_cfg.epochs * steps_per_epoch,
+                            restart_steps=train_cfg.head_epochs * steps_per_epoch)
     use_scaler = train_cfg.amp and device.type == "cuda" and train_cfg.amp_dtype == "float16"
     loop = _Loop(model, optimizer, schedule, torch.amp.GradScaler("cuda") if use_scaler else None, preset.name)
     state = resume_state(run_dir, device) if resume else None
@@ -459,7 +485,8 @@ def train(model_cfg: PlannerConfig, train_cfg: TrainConfig, data: Dataset | Data
 def _epochs(loop, dataset, val_set, model_cfg, train_cfg, device, steps_per_epoch, stop_after,
             run_dir: Path, tracker: Trackers) -> None:
     done_here = 0
-    while loop.epoch < train_cfg.epochs and (stop_after is None or done_here < stop_after):
+    epochs = train_cfg.epochs + train_cfg.head_epochs
+    while loop.epoch < epochs and (stop_after is None or done_here < stop_after):
         means, samples_per_s = _run_epoch(loop, dataset, train_cfg, device, steps_per_epoch, tracker)
         if val_set is not None and len(val_set):
             means.update(validation_losses(loop.model, val_set, train_cfg.batch_size, device))
@@ -467,7 +494,7 @@ def _epochs(loop, dataset, val_set, model_cfg, train_cfg, device, steps_per_epoc
         done_here += 1
         loop.history.append(means)
         tracker.log(_epoch_scalars(means, samples_per_s), step=loop.step, epoch=loop.epoch)
-        if loop.epoch % train_cfg.checkpoint_every == 0 or loop.epoch == train_cfg.epochs:
+        if loop.epoch % train_cfg.checkpoint_every == 0 or loop.epoch == epochs:
             save_checkpoint(run_dir, loop.state(model_cfg, train_cfg))
         with open(run_dir / LOG, "a") as f:
             f.write(json.dumps({"epoch": loop.epoch, "step": loop.step, **means}) + "\n")

@@ -35,6 +35,13 @@ class TrainConfig(Strict):
         f"scheduler ({R_AGENT})", released=0))
     min_lr: float = Field(1e-6, ge=0, json_schema_extra=cite(
         f"DiffusionDrive: min lr 1e-6 ({DD}); released code: constant lr, min_lr = lr ({R_AGENT})", released=1e-4))
+    # After the joint epochs, this many more train the planning head alone on the frozen rest (in eval
+    # mode, no map), its lr on a fresh cosine from `lr` to `min_lr`. A head trained with its features
+    # lags them: gaussian + mlp's trained head plans 0.78 m off the expert at the small scale, one
+    # trained on its frozen final features 0.43 m (results/learning/frozen_probe.json, issue 8).
+    head_epochs: int = Field(0, ge=0, json_schema_extra=cite(
+        "gfexp: 0, the paper trains everything jointly; > 0 is gfexp's issue-8 option (decoupled head "
+        "re-training, as classifier re-training in long-tailed recognition)"))
     grad_clip: float | None = Field(None, gt=0, json_schema_extra=cite(
         f"NAVSIM: no gradient clipping (DiffusionDrive alike; released code: gradient_clip_val 0, {R_TRAIN})"))
     amp: bool = Field(True, json_schema_extra=cite(

@@ -94,6 +94,27 @@ def test_nan_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(tmp_pat
     assert all(torch.isfinite(v).all() for v in ckpt["model"].values() if v.is_floating_point())
 
 
+def test_head_epochs_train_the_head_alone_and_resume(tmp_path):
+    """train.head_epochs: after the joint epochs only the planning head moves (the rest frozen, its
+    batch-norm statistics included), on a fresh cosine from lr; a run stopped between resumes."""
+    data = Samples(4)
+    joint = load_checkpoint(train(MODEL, cfg(), data, tmp_path / "joint", preset=TINY, anchors=ANCHORS).checkpoint)
+    straight = train(MODEL, cfg(head_epochs=1), data, tmp_path / "a", preset=TINY, anchors=ANCHORS)
+    assert straight.epochs_done == 3 and straight.steps == 6
+    assert set(straight.history[-1]) == {"trajectory_cls", "trajectory_reg", "total"}  # no map terms
+    after = load_checkpoint(straight.checkpoint)["model"]
+    moved = {k for k in after if not torch.equal(after[k], joint["model"][k])}
+    assert moved and all(k.startswith("head.") for k in moved)  # BN running stats of the backbones too
+    stopped = train(MODEL, cfg(head_epochs=1), data, tmp_path / "b", preset=TINY, anchors=ANCHORS, stop_after=2)
+    assert stopped.epochs_done == 2
+    resumed = load_checkpoint(train(MODEL, cfg(head_epochs=1), data, tmp_path / "b", preset=TINY,
+                                    anchors=ANCHORS).checkpoint)["model"]
+    assert all(torch.equal(resumed[k], after[k]) for k in after)
+    schedule = WarmupCosine(torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1.0), lr=1.0, min_lr=0.0,
+                            warmup_steps=2, total_steps=10, restart_steps=4)
+    assert schedule.lr_at(9) < 0.05 and schedule.lr_at(10) == 1.0 and schedule.lr_at(12) == pytest.approx(0.5)
+
+
 def test_warmup_then_cosine_schedule():
     p = torch.nn.Parameter(torch.zeros(1))
     opt = torch.optim.AdamW([{"params": [p], "lr_mult": 0.5}], lr=1.0)

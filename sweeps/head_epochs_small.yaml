@@ -1,0 +1,31 @@
+# The planning head re-trained alone on the frozen rest after the joint epochs (train.head_epochs):
+# results/learning/frozen_probe.json found gaussian + mlp's trained head 0.78 m off the expert
+# (test L1) where a head trained on its frozen final features gets 0.43-0.48 m, so the head lags
+# the features it is trained with. On those frozen features, re-training the trained head for 38 /
+# 76 / 229 steps (1 / 2 / 6 epochs) gave 0.64 / 0.52 / 0.43 m; flatten's 0.48 -> 0.43 at 76.
+# Two head epochs cost a third of a joint epoch each (no backward through the trunk, no map).
+# Rows: learning_small's mlp rows with 2 head epochs; without them (learning_small) gaussian + mlp
+# scores 75.0 / 75.8 / 74.7 and flatten + mlp 79.6 / 80.1 / 79.8.
+#   gfexp run sweeps/head_epochs_small.yaml
+name: head_epochs_small
+extends: [scales/small.yaml]
+variants:
+  gaussian: {}
+  flatten: {model.fusion: {name: flatten}}
+zip:
+  head:
+    labels: [mlp_head2]
+    model.head: [{name: mlp}]
+    train.head_epochs: [2]
+seeds: [0, 1, 2]
+metrics:
+  - {name: epdms, goal: max}
+  - {name: miou, goal: max}
+table:
+  rows: [variant]
+  columns: [head]
+  metrics: [epdms, miou]
+  scale: {epdms: 100, miou: 100}
+  digits: 1
+  caption: "The mlp head re-trained alone for 2 epochs after the joint 6 (small scale, 3 seeds)"
+engine: {name: local, jobs: 2}
