@@ -133,8 +133,8 @@ class GaussianParams(Strict):
     # the same for every scene, and what they gather carries the planning cue the mlp head reads
     # (f_imp alone plans as well as [f_exp; f_imp], f_exp alone does not; issue 8).
     implicit_status: bool = Field(False, json_schema_extra=cite(
-        "gfexp: off, the paper's f_imp is learned (§3.1); on is gfexp's issue-8 choice, after the released code's "
-        "implicit Gaussians, whose features are Linear(ego status) + an embedding (docs/official.md)"))
+        "gfexp: off, the paper's f_imp is learned (§3.1); on is gfexp's issue-8 option, near the released "
+        "implicit Gaussians' features from the ego status (docs/official.md, 'Not expressible yet')"))
 
 
 @FUSION.register("gaussian")
