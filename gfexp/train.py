@@ -324,12 +324,11 @@ def head_only(loop: _Loop, cfg: TrainConfig) -> bool:
 
 
 def _head_step_losses(model: Planner, feats, targs) -> dict[str, torch.Tensor]:
-    """The planning head's loss on the frozen rest's scene representation (no map, no agents)."""
+    """The planning head's loss on the frozen rest's scene representation (no map or agents are
+    predicted, so `Planner.loss` has only the head's terms to sum)."""
     with torch.no_grad():
         scene = model.fusion(feats, model.image_backbone, model.lidar_backbone)
-    terms = dict(model.head.loss(model.head(scene), targs))
-    terms["total"] = torch.stack([t.float() for t in terms.values()]).sum()
-    return terms
+    return model.loss(model.head(scene), targs)
 
 
 def _train_step(loop: _Loop, feats, targs, cfg: TrainConfig, device: torch.device) -> dict[str, float]:

@@ -50,19 +50,19 @@ def test_l1(head, data: dict[str, torch.Tensor]) -> float:
 
 
 def fit_fresh_head(cfg, train: dict[str, torch.Tensor], steps: int, *, seed: int = 0):
-    """A new head of the run's kind and params, trained with the run's lr, batch and cosine decay."""
+    """A new head of the run's kind and params, trained with the run's lr, batch and cosine decay to 0."""
     from gfexp.models.heads.mlp import MLPHead
     from gfexp.models.repr import ReprSpec, SceneRepr
+    from gfexp.train import WarmupCosine
 
     torch.manual_seed(seed)
     spec = ReprSpec(dim=train["tokens"].shape[-1], num_tokens=train["tokens"].shape[1])
     head = MLPHead.from_config(cfg.model.head.params, spec)
     opt = torch.optim.AdamW(head.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    schedule = WarmupCosine(opt, lr=cfg.train.lr, min_lr=0.0, warmup_steps=0, total_steps=steps)
     n, batch = len(train["tokens"]), cfg.train.batch_size
     head.train()
-    for step in range(steps):
-        for group in opt.param_groups:
-            group["lr"] = cfg.train.lr * 0.5 * (1 + math.cos(math.pi * step / steps))
+    for _ in range(steps):
         idx = torch.randint(0, n, (batch,))
         out = head(SceneRepr(tokens=train["tokens"][idx], positions=train["positions"][idx],
                              status=train["status"][idx]))
@@ -70,6 +70,7 @@ def fit_fresh_head(cfg, train: dict[str, torch.Tensor], steps: int, *, seed: int
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        schedule.step()
     return head
 
 
