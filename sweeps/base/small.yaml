@@ -25,4 +25,4 @@ model:
   # refined on its own 0.5 m cells over the LiDAR histogram: a pedestrian or a cone is 1-2 of them,
   # the backends' BEV carries 3.2-4 m of detail (docs/design.md, "Making planners learn")
   map_params: {cell_prior: true, lidar_refine: 64}
-train: {epochs: 6, batch_size: 16, warmup_epochs: 1, lr: 6.0e-4, weight_decay: 1.0e-4}
+train: {epochs: 6, head_epochs: 2, batch_size: 16, warmup_epochs: 1, lr: 6.0e-4, weight_decay: 1.0e-4}
