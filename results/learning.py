@@ -54,8 +54,9 @@ def load_runs(sweep_file: str, store_root: Path):
     for run in sweep.evaluated:
         d = store.run_dir(run.id)
         status = json.loads((d / "status.json").read_text()) if (d / "status.json").is_file() else {}
+        train = run.config.get("train", {})
         rec = {"id": run.id, "axes": run.axes, "seed": run.config["seed"], "state": status.get("state", "new"),
-               "status": status, "dir": d}
+               "status": status, "dir": d, "epochs": (train.get("epochs", 0), train.get("head_epochs", 0))}
         if rec["state"] == "done":
             # the evaluation under today's scorer (gfexp.eval.records), not the one made at training
             rec["metrics"] = run_metrics(store, run)
@@ -152,6 +153,9 @@ def curve(rec, path: Path) -> bool:
     ax.plot(list(curves.train), list(curves.train.values()), "o-", label="train")
     if curves.val:
         ax.plot(list(curves.val), list(curves.val.values()), "s--", label="validation")
+    joint, head = rec.get("epochs", (0, 0))
+    if head:  # train.head_epochs: their training loss is the head's terms alone, no map or agents
+        ax.axvspan(joint + 0.5, joint + head + 0.5, color="0.85", label="head alone (train: its terms)")
     ax.set(xlabel="epoch", ylabel="total loss", title=f"{rec['axes']['variant']} + {rec['axes'].get('head')} "
            f"(seed {rec['seed']})")
     ax.legend()

@@ -12,6 +12,8 @@
 # fell on two seeds (gaussian 2: 62 -> 37 %, flatten 1: 62 -> 43 %). mIoU unchanged (the map is
 # frozen by then). Runs at 68046e1: gaussian 15.7-18.3 min, flatten 9.6-10.0, two at once on the
 # 2-core AMD EPYC.
+# Since 302742f the small base sets head_epochs: 2, so these 6 runs are also learning_small's
+# flatten + mlp and gaussian + mlp rows (same ids); this file keeps the pilot's record.
 #   gfexp run sweeps/head_epochs_small.yaml
 name: head_epochs_small
 extends: [scales/small.yaml]

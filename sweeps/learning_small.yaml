@@ -4,10 +4,12 @@
 # The opt-in fixes of issue 8 are on (docs/design.md, "Making planners learn at CPU budgets"):
 # here the mlp head's direct status path, 10 m output units and plan as offsets from the
 # constant-velocity rollout, and the cascade's planning loss at DD's 12 / 40; in the small base
-# every map head's learned per-cell prior and LiDAR refinement, and cones and barriers on every
-# shoulder. Without the first two and the map's (this file at commit 35097c4) the mlp rows drove
-# every scene at the training set's mean speed and every map scored below the no-input prior;
-# without the rollout (at 5cf18b2) their seeds' history comfort decided their spread.
+# every map head's learned per-cell prior and LiDAR refinement, cones and barriers on every
+# shoulder, and 2 head-only epochs after the joint 6 (train.head_epochs, since 302742f). Without
+# the first two and the map's (this file at commit 35097c4) the mlp rows drove every scene at the
+# training set's mean speed and every map scored below the no-input prior; without the rollout (at
+# 5cf18b2) their seeds' history comfort decided their spread; without the head epochs (at 3198dc7)
+# gaussian + mlp stayed 2.8 over the ego-MLP floor.
 #
 #   gfexp run sweeps/learning_small.yaml            # resumable: finished runs are skipped
 #   gfexp table sweeps/learning_small.yaml

@@ -25,4 +25,8 @@ model:
   # refined on its own 0.5 m cells over the LiDAR histogram: a pedestrian or a cone is 1-2 of them,
   # the backends' BEV carries 3.2-4 m of detail (docs/design.md, "Making planners learn")
   map_params: {cell_prior: true, lidar_refine: 64}
+# 2 head-only epochs after the joint 6 (issue 8): at 228 joint steps the planning head lags the
+# features it trains on (results/learning/frozen_probe.json); re-trained alone on the frozen rest,
+# gaussian + mlp went from 75.1 to 78.7 EPDMS (sweeps/head_epochs_small.yaml), each head epoch
+# about a third of a joint one
 train: {epochs: 6, head_epochs: 2, batch_size: 16, warmup_epochs: 1, lr: 6.0e-4, weight_decay: 1.0e-4}

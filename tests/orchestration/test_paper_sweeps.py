@@ -16,7 +16,7 @@ RUNS = {"smoke": 6, "smoke_postproc": 6, "table4_ablation": 18, "table6_fusion":
         "cascade_cls_weight_small": 2, "cascade_traj_weight_small": 4, "mlp_traj_weight_small": 2, "map_class_balance_small": 4,
         "map_lidar_refine_small": 8, "map_refine_seeds_small": 8, "mlp_status_rollout_small": 9,
         "gaussian_mlp_small": 4, "gaussian_implicit_keys_small": 3,
-        "head_epochs_small": 6}
+        "head_epochs_small": 6, "gaussian_head_epochs_small": 6}
 # Rows of ours the paper has no number for (the baseline planners, our nearest to DiffusionDrive)
 # and the paper's rows we do not have (DiffusionDrive: no diffusion head here)
 NOT_IN_PAPER = {"standstill", "constant_velocity", "ego_mlp", "pdm_closed", "expert", "flatten_cascade"}
