@@ -4,6 +4,11 @@
 # of 3. On the frozen features of seed 0, re-training the head for 2 / 6 epochs' steps gave 0.52 /
 # 0.43 m test L1 (results/learning/frozen_probe.json). Each head epoch re-runs the frozen trunk, a
 # third of a joint epoch, so 4 of them add about 1.6 min to a gaussian run (17-18 min at 2).
+# Result (runs at 22907c3, seeds 0 / 1 / 2, EPDMS): 4 head epochs 82.5 / 76.9 / 78.7 = 79.3 +- 2.9
+# (NC 95.8 / 92.5 / 93.3 %), against 78.7 +- 3.8 at 2: the std bound met by 0.1, the margin over
+# the ego-MLP +7.0; mIoU unchanged (62.8-63.6 %). 16.6 / 17.8 / 16.4 min a run (two at once, the
+# third alone) + 1.2 min of data. Not in the small base: one recipe means retraining the table,
+# and gaussian + cascade (17.6-19.2 min at 2) would pass 20 minutes.
 #   gfexp run sweeps/gaussian_head_epochs_small.yaml
 name: gaussian_head_epochs_small
 extends: [scales/small.yaml]
