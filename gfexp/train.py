@@ -382,12 +382,13 @@ def _run_epoch(loop: _Loop, dataset: Dataset, cfg: TrainConfig, device: torch.de
                         num_workers=cfg.num_workers,
                         generator=torch.Generator().manual_seed(cfg.seed * 100_003 + loop.epoch))
     loop.model.train()
-    if head_only(loop, cfg):  # the rest frozen as it will plan: batch-norm statistics stay put
+    alone = head_only(loop, cfg)
+    if alone:  # the rest frozen as it will plan: batch-norm statistics stay put
         for part in (loop.model.image_backbone, loop.model.lidar_backbone, loop.model.fusion):
             part.eval()
     sums: dict[str, float] = {}
     n = samples = 0
-    phase = " (head only)" if head_only(loop, cfg) else ""
+    phase = " (head only)" if alone else ""
     bar = progress(total=steps_per_epoch, desc=f"epoch {loop.epoch + 1}/{cfg.epochs + cfg.head_epochs}{phase}")
     start = tick = time.perf_counter()
     with bar:
